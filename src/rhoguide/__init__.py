@@ -1,0 +1,5 @@
+"""rhoguide: planetary entry guidance with learned atmospheric density estimation."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
