@@ -1,0 +1,19 @@
+"""Shared test fixtures. Tests that need ../shared (real MarsGRAM output) skip cleanly without it."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("RHOGUIDE_SHARED", REPO.parent / "shared"))
+MARSGRAM = SHARED / "data" / "marsgram"
+
+
+@pytest.fixture(scope="session")
+def marsgram_dir() -> Path:
+    if not (MARSGRAM / "LAT60N.txt.gz").exists():
+        pytest.skip(f"real MarsGRAM output not found under {MARSGRAM}")
+    return MARSGRAM
