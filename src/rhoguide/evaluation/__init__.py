@@ -1,0 +1,69 @@
+"""Evaluation: statistics, tables, figures and reports from stored campaign results only.
+
+Nothing here simulates or imports simulation, campaign or learning code.
+"""
+
+from __future__ import annotations
+
+from rhoguide.evaluation.figures import (
+    exponential_density,
+    plot_curriculum,
+    plot_density_error,
+    plot_density_profiles,
+    plot_flight,
+    plot_loss_curves,
+    plot_miss_scatter,
+    plot_range_histogram,
+)
+from rhoguide.evaluation.paper import (
+    SOURCE,
+    TABLE7_NOISELESS,
+    TABLE9_NOISY,
+    PaperStats,
+    method_label,
+    paper_table,
+)
+from rhoguide.evaluation.report import ReportSection, environment_info, write_report
+from rhoguide.evaluation.stats import (
+    Summary,
+    curriculum_converged,
+    landed_mask,
+    load_results,
+    relative_change,
+    status_counts,
+    status_names,
+    summarize,
+    summarize_all,
+)
+from rhoguide.evaluation.tables import comparison_table, write_table_csv
+
+__all__ = [
+    "SOURCE",
+    "TABLE7_NOISELESS",
+    "TABLE9_NOISY",
+    "PaperStats",
+    "ReportSection",
+    "Summary",
+    "comparison_table",
+    "curriculum_converged",
+    "environment_info",
+    "exponential_density",
+    "landed_mask",
+    "load_results",
+    "method_label",
+    "paper_table",
+    "plot_curriculum",
+    "plot_density_error",
+    "plot_density_profiles",
+    "plot_flight",
+    "plot_loss_curves",
+    "plot_miss_scatter",
+    "plot_range_histogram",
+    "relative_change",
+    "status_counts",
+    "status_names",
+    "summarize",
+    "summarize_all",
+    "write_report",
+    "write_table_csv",
+]

@@ -1,0 +1,416 @@
+"""Figures of the paper (Figs. 4-11) and of single flights, from stored results only.
+
+Every function takes plain arrays or xarray Datasets (SI units, radians) and an output path,
+writes one PNG (``plot_flight``: four) and returns its path. Figures are built on
+matplotlib's Agg canvas directly (no pyplot, no global figure registry, no display needed)
+and are cleared after saving. Axes show km and degrees.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import LogNorm
+from matplotlib.figure import Figure
+from numpy.typing import ArrayLike
+
+from rhoguide.constants import KM
+from rhoguide.evaluation.paper import EXPONENTIAL_RHO0, EXPONENTIAL_SCALE_HEIGHT, method_label
+from rhoguide.evaluation.stats import WITHIN_RADIUS_M, landed_mask
+
+PathArg = str | PathLike[str]
+Results = Mapping[str, xr.Dataset] | xr.Dataset
+
+#: Fixed colours for the estimators of the paper; others cycle through the default palette.
+ESTIMATOR_COLORS: dict[str, str] = {
+    "exponential": "tab:red",
+    "fading-memory": "tab:blue",
+    "lstm": "tab:green",
+    "oracle": "tab:gray",
+    "ideal": "tab:purple",
+}
+_CYCLE = ("tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+DPI = 150
+
+
+def _figure(ncols: int = 1, width: float = 6.4, height: float = 4.8) -> tuple[Figure, list[Axes]]:
+    fig = Figure(figsize=(width * ncols, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
+    return fig, axes
+
+
+def _save(fig: Figure, path: PathArg) -> Path:
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=DPI, format="png")
+    fig.clear()
+    return out
+
+
+def _color(name: str, index: int) -> str:
+    return ESTIMATOR_COLORS.get(name, _CYCLE[index % len(_CYCLE)])
+
+
+def _as_mapping(results: Results) -> Mapping[str, xr.Dataset]:
+    if isinstance(results, xr.Dataset):
+        return {str(results.attrs.get("estimator", "results")): results}
+    return results
+
+
+def _landed(ds: xr.Dataset, variable: str) -> np.ndarray:
+    return np.asarray(ds[variable].values, dtype=float)[landed_mask(ds)]
+
+
+def plot_miss_scatter(results: Results, path: PathArg, *, title: str | None = None) -> Path:
+    """Fig. 8 / 10: terminal positions of landed cases in the target plane.
+
+    x: crossrange [km] (``crossrange_m``, + right of the target's great circle); y: downrange
+    offset from the target [km] = ``-range_to_go_m`` (+ overshoot, - undershoot). The 2 km
+    circle is drawn; the legend gives each estimator's fraction of ``miss_m <= 2 km``.
+    """
+    fig, (ax,) = _figure(width=6.4, height=6.0)
+    for i, (name, ds) in enumerate(_as_mapping(results).items()):
+        down = -_landed(ds, "range_to_go_m") / KM
+        cross = _landed(ds, "crossrange_m") / KM
+        miss = _landed(ds, "miss_m")
+        frac = np.count_nonzero(miss <= WITHIN_RADIUS_M) / miss.size if miss.size else math.nan
+        label = f"{method_label(name)} (n={miss.size}, {100 * frac:.1f} % within 2 km)"
+        ax.scatter(cross, down, s=6, alpha=0.5, color=_color(name, i), label=label, lw=0)
+    theta = np.linspace(0.0, 2.0 * np.pi, 361)
+    r_km = WITHIN_RADIUS_M / KM
+    ax.plot(r_km * np.cos(theta), r_km * np.sin(theta), "k--", lw=1.0, label="2 km radius")
+    ax.plot([0.0], [0.0], marker="+", color="k", ms=12, ls="none")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("crossrange (km)")
+    ax.set_ylabel("downrange (km), + overshoot")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title(title or "Terminal accuracy")
+    return _save(fig, path)
+
+
+def _gaussian_pdf(x: np.ndarray, mu: float, sigma: float) -> np.ndarray:
+    return np.exp(-0.5 * ((x - mu) / sigma) ** 2) / (sigma * math.sqrt(2.0 * math.pi))
+
+
+def plot_range_histogram(
+    results: Results, path: PathArg, *, bins: int = 60, title: str | None = None
+) -> Path:
+    """Fig. 9 / 11: histogram of signed terminal range-to-go [km] (+ undershoot) per estimator.
+
+    Histograms are normalised to a pdf on shared bin edges; the solid line is the Gaussian with
+    the sample mean and standard deviation (ddof = 1) of the landed cases.
+    """
+    data = {name: _landed(ds, "range_to_go_m") / KM for name, ds in _as_mapping(results).items()}
+    pooled = np.concatenate([v for v in data.values() if v.size] or [np.zeros(1)])
+    edges = np.histogram_bin_edges(pooled, bins=bins)
+    if edges[0] == edges[-1]:
+        edges = np.linspace(edges[0] - 0.5, edges[0] + 0.5, bins + 1)
+    grid = np.linspace(edges[0], edges[-1], 400)
+    fig, (ax,) = _figure()
+    for i, (name, s) in enumerate(data.items()):
+        color = _color(name, i)
+        if s.size == 0:
+            ax.plot([], [], color=color, label=f"{method_label(name)} (no landed cases)")
+            continue
+        ax.hist(s, bins=edges, density=True, alpha=0.35, color=color, histtype="stepfilled")
+        mu = float(np.mean(s))
+        sigma = float(np.std(s, ddof=1)) if s.size > 1 else 0.0
+        label = f"{method_label(name)}: μ={mu:.2f} km, σ={sigma:.2f} km"
+        if sigma > 0.0:
+            ax.plot(grid, _gaussian_pdf(grid, mu, sigma), color=color, lw=1.8, label=label)
+        else:
+            ax.axvline(mu, color=color, lw=1.8, label=label)
+    ax.set_xlabel("signed range-to-go (km), + undershoot")
+    ax.set_ylabel("probability density (1/km)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title(title or "Terminal range-to-go")
+    return _save(fig, path)
+
+
+def exponential_density(altitude_m: ArrayLike) -> np.ndarray:
+    """The paper's nominal model, eq. (exp_dens): 2.63e-2 exp(-h / 10.15 km) [kg/m^3]."""
+    h = np.asarray(altitude_m, dtype=float)
+    return EXPONENTIAL_RHO0 * np.exp(-h / EXPONENTIAL_SCALE_HEIGHT)
+
+
+def plot_density_profiles(
+    altitude_m: ArrayLike,
+    densities: ArrayLike,
+    path: PathArg,
+    mean: ArrayLike | None = None,
+    exponential: ArrayLike | bool | None = None,
+    *,
+    max_profiles: int = 200,
+) -> Path:
+    """Fig. 4: sampled truth density profiles and their percent deviation from the mean.
+
+    ``altitude_m`` (M,), ``densities`` (K, M) [kg/m^3]. ``mean`` (M,) defaults to the mean over
+    the K profiles. ``exponential`` (M,) is overlaid; ``None``/``True`` draws the paper's
+    nominal exponential model, ``False`` draws none. At most ``max_profiles`` are drawn (the
+    deviation is computed for all K).
+    """
+    h = np.asarray(altitude_m, dtype=float)
+    rho = np.atleast_2d(np.asarray(densities, dtype=float))
+    if rho.shape[-1] != h.size:
+        raise ValueError(f"densities must be (K, {h.size}), got {rho.shape}")
+    rho_mean = np.nanmean(rho, axis=0) if mean is None else np.asarray(mean, dtype=float)
+    h_km = h / KM
+    fig, (ax, ax_dev) = _figure(ncols=2)
+    shown = rho[:max_profiles]
+    for k, prof in enumerate(shown):
+        label = "sampled" if k == 0 else None
+        ax.plot(prof, h_km, color="tab:blue", lw=0.5, alpha=0.3, label=label)
+    ax.plot(rho_mean, h_km, color="k", lw=1.5, label="mean")
+    if exponential is None or exponential is True:
+        ax.plot(exponential_density(h), h_km, "r--", lw=1.5, label="exponential model")
+    elif exponential is not False:
+        ax.plot(np.asarray(exponential, dtype=float), h_km, "r--", lw=1.5, label="exponential")
+    ax.set_xscale("log")
+    ax.set_xlabel("density (kg/m³)")
+    ax.set_ylabel("altitude (km)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title(f"Density profiles (K={rho.shape[0]})")
+    dev = 100.0 * (rho - rho_mean) / rho_mean
+    for prof in dev[:max_profiles]:
+        ax_dev.plot(prof, h_km, color="tab:blue", lw=0.5, alpha=0.3)
+    ax_dev.axvline(0.0, color="k", lw=1.0)
+    ax_dev.set_xlabel("deviation from mean (%)")
+    ax_dev.set_ylabel("altitude (km)")
+    ax_dev.grid(True, alpha=0.3)
+    ax_dev.set_title("Deviation from mean")
+    return _save(fig, path)
+
+
+def plot_loss_curves(
+    train_loss: ArrayLike, val_loss: ArrayLike | None, path: PathArg, *, title: str | None = None
+) -> Path:
+    """Fig. 5: training and validation loss per epoch on a log y axis."""
+    train = np.asarray(train_loss, dtype=float).ravel()
+    fig, (ax,) = _figure()
+    ax.plot(np.arange(1, train.size + 1), train, label="training", color="tab:blue")
+    if val_loss is not None:
+        val = np.asarray(val_loss, dtype=float).ravel()
+        ax.plot(np.arange(1, val.size + 1), val, label="validation", color="tab:orange")
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title(title or "Training and validation loss")
+    return _save(fig, path)
+
+
+def _nearest_rows(step_index: np.ndarray, wanted: Sequence[int]) -> list[int]:
+    rows: list[int] = []
+    for s in wanted:
+        r = int(np.argmin(np.abs(step_index - float(s))))
+        if r not in rows:
+            rows.append(r)
+    return rows
+
+
+def plot_density_error(
+    error_pct: ArrayLike,
+    step_index: ArrayLike,
+    altitude_m: ArrayLike,
+    path: PathArg,
+    trajectories_alt_m: ArrayLike | None = None,
+    guidance_start_step: float | None = None,
+    slices: Sequence[int] | None = None,
+    irreducible_pct: ArrayLike | None = None,
+    *,
+    max_trajectories: int = 50,
+) -> Path:
+    """Fig. 6: mean percent density error over time step and target altitude.
+
+    ``error_pct`` (S, J): mean ``100 |rho_hat - rho| / rho`` at step ``step_index`` (S,) and
+    target altitude ``altitude_m`` (J,). Left: filled contour (log colour scale) with
+    ``trajectories_alt_m`` (n, T) altitude histories (NaN padded, step = column index; at most
+    ``max_trajectories``) in red and a white vertical line at ``guidance_start_step``. Right:
+    error profiles at the steps ``slices`` (nearest stored step; default five evenly spaced);
+    ``irreducible_pct`` (S, J), the error of the ideal causal predictor, dashed in the same
+    colour at the same steps.
+    """
+    err = np.asarray(error_pct, dtype=float)
+    steps = np.asarray(step_index, dtype=float).ravel()
+    h_km = np.asarray(altitude_m, dtype=float).ravel() / KM
+    if err.shape != (steps.size, h_km.size):
+        raise ValueError(f"error_pct must be (steps, altitudes) = {(steps.size, h_km.size)}, "
+                         f"got {err.shape}")
+    irr = None if irreducible_pct is None else np.asarray(irreducible_pct, dtype=float)
+    if irr is not None and irr.shape != err.shape:
+        raise ValueError(f"irreducible_pct must have shape {err.shape}, got {irr.shape}")
+
+    fig, (ax, ax_s) = _figure(ncols=2)
+    finite = err[np.isfinite(err) & (err > 0)]
+    masked = np.ma.masked_invalid(err.T)
+    if finite.size and finite.max() > finite.min():
+        lo, hi = float(finite.min()), float(finite.max())
+        levels = np.geomspace(lo, hi, 16)
+        cs = ax.contourf(steps, h_km, np.ma.masked_less_equal(masked, 0.0), levels=levels,
+                         norm=LogNorm(vmin=lo, vmax=hi), cmap="viridis", extend="both")
+    else:
+        cs = ax.contourf(steps, h_km, masked, cmap="viridis")
+    fig.colorbar(cs, ax=ax, label="mean density error (%)")
+    if trajectories_alt_m is not None:
+        traj = np.atleast_2d(np.asarray(trajectories_alt_m, dtype=float))[:max_trajectories]
+        t = np.arange(traj.shape[1])
+        for k, alt in enumerate(traj):
+            ax.plot(t, alt / KM, color="red", lw=0.6, alpha=0.7,
+                    label="trajectories" if k == 0 else None)
+    if guidance_start_step is not None:
+        ax.axvline(float(guidance_start_step), color="white", lw=1.5, label="guidance start")
+    ax.set_xlim(steps.min(), steps.max())
+    ax.set_ylim(h_km.min(), h_km.max())
+    ax.set_xlabel("time step (s)")
+    ax.set_ylabel("altitude (km)")
+    if trajectories_alt_m is not None or guidance_start_step is not None:
+        ax.legend(loc="upper right", fontsize="small")
+    ax.set_title("Mean density error")
+
+    if slices is None:
+        wanted = np.linspace(steps.min(), steps.max(), 5).round().astype(int).tolist()
+    else:
+        wanted = [int(s) for s in slices]
+    rows = _nearest_rows(steps, wanted)
+    for i, r in enumerate(rows):
+        color = f"C{i % 10}"
+        ax_s.plot(err[r], h_km, color=color, lw=1.5, label=f"step {steps[r]:g}")
+        if irr is not None:
+            ax_s.plot(irr[r], h_km, color=color, lw=1.2, ls="--",
+                      label="ideal predictor" if i == 0 else None)
+    pos = np.concatenate([err[rows].ravel(), irr[rows].ravel() if irr is not None else []])
+    pos = pos[np.isfinite(pos)]
+    if pos.size and pos.min() > 0:
+        ax_s.set_xscale("log")
+    ax_s.set_xlabel("mean density error (%)")
+    ax_s.set_ylabel("altitude (km)")
+    ax_s.grid(True, which="both", alpha=0.3)
+    ax_s.legend(loc="best", fontsize="small")
+    ax_s.set_title("Slices at selected steps")
+    return _save(fig, path)
+
+
+def plot_curriculum(
+    mean_km: ArrayLike,
+    std_km: ArrayLike,
+    path: PathArg,
+    signed_by_iteration: Mapping[int, np.ndarray] | None = None,
+    *,
+    iterations: Sequence[int] | None = None,
+    bins: int = 60,
+) -> Path:
+    """Fig. 7: curriculum learning, statistics of ``|s_f|`` per outer iteration.
+
+    Left: mean and standard deviation [km] against ``iterations`` (default 0, 1, ...).
+    Right (when ``signed_by_iteration`` is given): histograms of the signed range-to-go at the
+    chosen iterations; the arrays are in metres, as stored (``range_to_go_m``).
+    """
+    mu = np.asarray(mean_km, dtype=float).ravel()
+    sd = np.asarray(std_km, dtype=float).ravel()
+    if mu.size != sd.size:
+        raise ValueError(f"mean_km and std_km differ in length: {mu.size} != {sd.size}")
+    it = np.arange(mu.size) if iterations is None else np.asarray(iterations)
+    fig, axes = _figure(ncols=2 if signed_by_iteration else 1)
+    ax = axes[0]
+    ax.plot(it, mu, "o-", label="mean |s_f|")
+    ax.plot(it, sd, "s-", label="σ |s_f|")
+    ax.set_xlabel("curriculum iteration")
+    ax.set_ylabel("terminal range-to-go (km)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title("Range-to-go statistics")
+    if signed_by_iteration:
+        ax_h = axes[1]
+        data = {k: np.asarray(v, dtype=float).ravel() / KM for k, v in signed_by_iteration.items()}
+        pooled = np.concatenate([v[np.isfinite(v)] for v in data.values()] + [np.zeros(1)])
+        edges = np.histogram_bin_edges(pooled, bins=bins)
+        if edges[0] == edges[-1]:
+            edges = np.linspace(edges[0] - 0.5, edges[0] + 0.5, bins + 1)
+        for i, (k, v) in enumerate(sorted(data.items())):
+            v = v[np.isfinite(v)]
+            if v.size:
+                ax_h.hist(v, bins=edges, histtype="step", lw=1.5, color=f"C{i % 10}",
+                          label=f"iteration {k}")
+        ax_h.set_xlabel("signed range-to-go (km), + undershoot")
+        ax_h.set_ylabel("cases")
+        ax_h.grid(True, alpha=0.3)
+        ax_h.legend(loc="best", fontsize="small")
+        ax_h.set_title("Distribution")
+    return _save(fig, path)
+
+
+def plot_flight(traj: xr.Dataset, out_dir: PathArg, *, prefix: str = "flight") -> list[Path]:
+    """Four figures of one flight (dim ``time``): altitude-speed, ground track, bank, density.
+
+    Variables: ``altitude_m``, ``speed_mps``, ``longitude_rad``, ``latitude_rad``,
+    ``bank_rad``, ``density_truth``, ``density_onboard`` (NaN before guidance is fine);
+    attributes ``target_longitude_rad`` and ``target_latitude_rad`` (optional: the target is
+    drawn when present). Files: ``<prefix>_altitude_speed.png``, ``_ground_track``,
+    ``_bank``, ``_density``.
+    """
+    out = Path(out_dir)
+    t = np.asarray(traj["time"].values, dtype=float)
+    h_km = np.asarray(traj["altitude_m"].values, dtype=float) / KM
+    v_kms = np.asarray(traj["speed_mps"].values, dtype=float) / KM
+    lon = np.degrees(np.asarray(traj["longitude_rad"].values, dtype=float))
+    lat = np.degrees(np.asarray(traj["latitude_rad"].values, dtype=float))
+    bank = np.degrees(np.asarray(traj["bank_rad"].values, dtype=float))
+    paths: list[Path] = []
+
+    fig, (ax,) = _figure()
+    ax.plot(v_kms, h_km, color="tab:blue")
+    ax.set_xlabel("speed (km/s)")
+    ax.set_ylabel("altitude (km)")
+    ax.grid(True, alpha=0.3)
+    ax.set_title("Altitude vs speed")
+    paths.append(_save(fig, out / f"{prefix}_altitude_speed.png"))
+
+    fig, (ax,) = _figure()
+    ax.plot(lon, lat, color="tab:blue", label="ground track")
+    ax.plot(lon[:1], lat[:1], "o", color="tab:blue", label="entry interface")
+    if "target_longitude_rad" in traj.attrs and "target_latitude_rad" in traj.attrs:
+        ax.plot([math.degrees(float(traj.attrs["target_longitude_rad"]))],
+                [math.degrees(float(traj.attrs["target_latitude_rad"]))],
+                "r*", ms=14, label="target")
+    ax.set_xlabel("longitude (deg)")
+    ax.set_ylabel("latitude (deg)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title("Ground track")
+    paths.append(_save(fig, out / f"{prefix}_ground_track.png"))
+
+    fig, (ax,) = _figure()
+    ax.plot(t, bank, color="tab:blue")
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("bank angle (deg)")
+    ax.grid(True, alpha=0.3)
+    ax.set_title("Bank angle")
+    paths.append(_save(fig, out / f"{prefix}_bank.png"))
+
+    fig, (ax,) = _figure()
+    ax.plot(np.asarray(traj["density_truth"].values, dtype=float), h_km, color="k",
+            label="truth")
+    onboard = np.asarray(traj["density_onboard"].values, dtype=float)
+    if np.isfinite(onboard).any():
+        ax.plot(onboard, h_km, "--", color="tab:orange", label="onboard estimate")
+    ax.set_xscale("log")
+    ax.set_xlabel("density (kg/m³)")
+    ax.set_ylabel("altitude (km)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title("Density along the flight")
+    paths.append(_save(fig, out / f"{prefix}_density.png"))
+    return paths

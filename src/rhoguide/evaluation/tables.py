@@ -1,0 +1,119 @@
+"""Markdown and CSV tables in the format of the paper's Tables 7 and 9."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Mapping, Sequence
+from os import PathLike
+from pathlib import Path
+
+from rhoguide.evaluation.paper import PaperStats, method_label
+from rhoguide.evaluation.stats import Summary
+
+#: A paper row: a :class:`PaperStats` or ``(mean, sigma, p01, p99)`` in km.
+PaperRow = PaperStats | Sequence[float]
+
+_FIELDS = ("mean_km", "std_km", "p01_km", "p99_km")
+
+
+def _paper_values(row: PaperRow) -> tuple[float, float, float, float]:
+    if isinstance(row, PaperStats):
+        return (row.mean_km, row.std_km, row.p01_km, row.p99_km)
+    vals = [float(v) for v in row]
+    if len(vals) != 4:
+        raise ValueError(f"a paper row needs (mean, sigma, p01, p99) in km, got {row!r}")
+    return (vals[0], vals[1], vals[2], vals[3])
+
+
+def _km(x: float) -> str:
+    return "n/a" if not math.isfinite(x) else f"{x:.2f}"
+
+
+def _pct(x: float) -> str:
+    return "n/a" if not math.isfinite(x) else f"{100.0 * x:.1f} %"
+
+
+def comparison_table(
+    summaries: Mapping[str, Summary], paper: Mapping[str, PaperRow] | None = None
+) -> str:
+    """Markdown table of range-to-go magnitude statistics, one row per estimator.
+
+    Columns: Method, Mean, sigma, 1st pct, 99th pct (km), within 2 km (% of landed cases),
+    landed/cases; with ``paper``, the paper's mean, sigma, 1st and 99th percentiles beside
+    ours (blank where the paper has no such method).
+    """
+    header = [
+        "Method",
+        "Mean (km)",
+        "σ (km)",
+        "1st pct (km)",
+        "99th pct (km)",
+        "within 2 km",
+        "landed / cases",
+    ]
+    if paper is not None:
+        header += ["paper Mean (km)", "paper σ (km)", "paper 1st pct (km)", "paper 99th pct (km)"]
+    lines = [
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join([":---"] + [" ---: "] * (len(header) - 1)) + "|",
+    ]
+    for name, s in summaries.items():
+        cells = [
+            method_label(name),
+            _km(s.mean_km),
+            _km(s.std_km),
+            _km(s.p01_km),
+            _km(s.p99_km),
+            _pct(s.within_2km),
+            f"{s.completed} / {s.cases}",
+        ]
+        if paper is not None:
+            row = paper.get(name)
+            cells += [_km(v) for v in _paper_values(row)] if row is not None else [""] * 4
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_table_csv(
+    summaries: Mapping[str, Summary],
+    path: str | PathLike[str],
+    paper: Mapping[str, PaperRow] | None = None,
+) -> Path:
+    """CSV of the same table with full-precision numbers (km; within_2km as a fraction).
+
+    Columns: estimator, method, mean_km, std_km, p01_km, p99_km, within_2km, cases,
+    completed, status_counts (JSON), and with ``paper`` paper_mean_km .. paper_p99_km.
+    NaN is written as an empty cell.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cols = ["estimator", "method", *_FIELDS, "within_2km", "cases", "completed", "status_counts"]
+    if paper is not None:
+        cols += [f"paper_{f}" for f in _FIELDS]
+
+    def num(x: float) -> str:
+        return "" if not math.isfinite(x) else repr(float(x))
+
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(cols)
+        for name, s in summaries.items():
+            row = [
+                name,
+                method_label(name),
+                num(s.mean_km),
+                num(s.std_km),
+                num(s.p01_km),
+                num(s.p99_km),
+                num(s.within_2km),
+                str(s.cases),
+                str(s.completed),
+                json.dumps(s.status_counts, sort_keys=True),
+            ]
+            if paper is not None:
+                prow = paper.get(name)
+                row += [num(v) for v in _paper_values(prow)] if prow is not None else [""] * 4
+            writer.writerow(row)
+    return path
