@@ -1,0 +1,310 @@
+"""Built-in stochastic Mars atmosphere following MarsGRAM's published algorithm (DESIGN s.3).
+
+Mean: a B-spline fit of ln(DENSAV) of the real MarsGRAM 2010 files (``_mars_mean.py``, made by
+``scripts/fit_mars_mean.py``), linear in latitude between the files' latitudes (80S .. 80N, held
+beyond), times a dust multiplier; pressure by hydrostatic integration of that mean from the top
+down, temperature p / (rho R) (ideal CO2 gas); then the mean wave-offset multiplier on density
+and pressure (not temperature). Random part: a standard-normal first-order Gauss-Markov process
+z(h) with an 8.1 km correlation length, mapped through GRAM's split transform, scaled by
+``rpscale``, clipped to [0.1, 10] x mean and applied isobarically (pressure kept, T = p/(rho R)).
+
+Each atmosphere is one vertical column at (latitude, longitude), realised once on TRUTH_GRID.
+Latitude selects the mean profile. Longitude is validated and recorded but does not change the
+column: the fitted files are one longitude each, and GRAM's horizontal correlation term
+(L_h = min(600, 30 + 0.01875 h^2) km) is neglected, which DESIGN s.3 finds small along the
+mission's ground track.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from numbers import Integral
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.interpolate import BSpline, PchipInterpolator
+
+from rhoguide.atmosphere import _mars_mean
+from rhoguide.atmosphere.base import (
+    CORRELATION_LENGTH,
+    TRUTH_GRID,
+    AltitudeGrid,
+    Atmosphere,
+    AtmosphereState,
+    AtmosphereTable,
+    hydrostatic_pressure,
+    sound_speed,
+)
+from rhoguide.constants import DEG, KM, R_GAS_MARS
+from rhoguide.errors import ConfigError, check_range
+
+#: GRAM clips the perturbed density to [0.1, 10] x mean (DESIGN s.3).
+CLIP_LOW, CLIP_HIGH = 0.1, 10.0
+#: GRAM caps the perturbation scale at 2 (DESIGN s.3).
+RPSCALE_MAX = 2.0
+#: Dust optical depth range of GRAM and the paper (DESIGN s.3).
+DUST_MIN, DUST_MAX = 0.1, 3.0
+
+# Dust: measured rho(tau=3) / rho(tau=0.1) against altitude (DESIGN s.3; "~2.2 at 70-80 km").
+# Interpolated with PCHIP in ln(ratio) (smooth, no overshoot), held at the end values outside
+# 0..80 km (no measurement there), and scaled in tau: ln D = (tau - 0.1) / 2.9 * ln D(3).
+_DUST_H_KM = np.array([0.0, 10.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0])
+_DUST_RATIO = np.array([1.06, 0.95, 1.16, 1.63, 2.39, 2.90, 2.2, 2.2])
+_DUST_LOG = PchipInterpolator(_DUST_H_KM, np.log(_DUST_RATIO), extrapolate=False)
+
+_MEAN_LAT = np.asarray(_mars_mean.LATITUDES_DEG) * DEG
+_MEAN_KNOTS = np.asarray(_mars_mean.KNOTS_KM, dtype=float) * KM
+_MEAN_SPLINES = [BSpline(_MEAN_KNOTS, np.asarray(c), 3) for c in _mars_mean.COEFFICIENTS]
+_FIT_LOW, _FIT_HIGH = float(_MEAN_KNOTS[0]), float(_MEAN_KNOTS[-1])
+
+
+def relative_sigma(altitude: ArrayLike) -> np.ndarray:
+    """GRAM's relative 1-sigma density perturbation s(h) (DESIGN s.3), ``altitude`` in m.
+
+    max(0.02, 0.30 exp((h - 100 km) / 35 km)) below 100 km, min(0.45, 0.30 + 0.005 (h - 100))
+    (h in km) above.
+    """
+    hk = np.asarray(altitude, dtype=float) / KM
+    low = np.maximum(0.02, 0.30 * np.exp((np.minimum(hk, 100.0) - 100.0) / 35.0))
+    high = np.minimum(0.45, 0.30 + 0.005 * (hk - 100.0))
+    return np.where(hk < 100.0, low, high)
+
+
+def split_deviation(z: ArrayLike, sigma: ArrayLike, rpscale: float) -> np.ndarray:
+    """Relative deviation x = rho/mean - 1 from z: rpscale z s (z >= 0), rpscale z s/(1+s) else.
+
+    The result is clipped so that 1 + x lies in [0.1, 10] (GRAM's clip, DESIGN s.3). The map is
+    monotone in z, so it carries medians (not means) of z to medians of rho.
+    """
+    z = np.asarray(z, dtype=float)
+    s = np.asarray(sigma, dtype=float)
+    x = rpscale * z * np.where(z >= 0.0, s, s / (1.0 + s))
+    return np.clip(x, CLIP_LOW - 1.0, CLIP_HIGH - 1.0)
+
+
+def inverse_split_deviation(x: ArrayLike, sigma: ArrayLike, rpscale: float = 1.0) -> np.ndarray:
+    """z from x = rho/mean - 1 (inverse of :func:`split_deviation` away from the clip)."""
+    x = np.asarray(x, dtype=float)
+    s = np.asarray(sigma, dtype=float)
+    if rpscale == 0:
+        return np.zeros(np.broadcast(x, s).shape)
+    return np.where(x >= 0.0, x / s, x * (1.0 + s) / s) / rpscale
+
+
+def dust_factor(altitude: ArrayLike, dust: float) -> np.ndarray:
+    """Density multiplier of dust optical depth ``dust`` relative to tau = 0.1 (DESIGN s.3)."""
+    hk = np.clip(np.asarray(altitude, dtype=float) / KM, _DUST_H_KM[0], _DUST_H_KM[-1])
+    return np.exp((dust - DUST_MIN) / (3.0 - DUST_MIN) * _DUST_LOG(hk))
+
+
+def wave_factor(altitude: ArrayLike, wave_offset: float) -> np.ndarray:
+    """GRAM mean wave offset W = 1 + f(h) (A0 - 1), f = exp((h - 100 km)/20 km), 1 above 100 km."""
+    hk = np.asarray(altitude, dtype=float) / KM
+    f = np.exp((np.minimum(hk, 100.0) - 100.0) / 20.0)
+    return 1.0 + f * (wave_offset - 1.0)
+
+
+def fitted_mean_log_density(altitude: ArrayLike, latitude: float) -> np.ndarray:
+    """ln of the fitted MarsGRAM mean density (dust 0.1, no wave offset) [ln kg/m^3].
+
+    Linear in latitude [rad] between the files (held beyond 80 deg); outside the fitted
+    -5 .. 150 km, extrapolated linearly in ln(rho) with the spline's end slope.
+    """
+    h = np.asarray(altitude, dtype=float)
+    hc = np.clip(h, _FIT_LOW, _FIT_HIGH)
+    lat = float(np.clip(latitude, _MEAN_LAT[0], _MEAN_LAT[-1]))
+    j = int(np.clip(np.searchsorted(_MEAN_LAT, lat) - 1, 0, len(_MEAN_LAT) - 2))
+    w = (lat - _MEAN_LAT[j]) / (_MEAN_LAT[j + 1] - _MEAN_LAT[j])
+    out = np.zeros_like(h)
+    for k, wk in ((j, 1.0 - w), (j + 1, w)):
+        if wk == 0.0:
+            continue
+        sp = _MEAN_SPLINES[k]
+        slope = np.where(h < _FIT_LOW, sp(_FIT_LOW, 1), sp(_FIT_HIGH, 1))
+        out += wk * (sp(hc) + slope * (h - hc))
+    return out
+
+
+@lru_cache(maxsize=256)
+def _mean_arrays(
+    dust: float, wave_offset: float, latitude: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean density, pressure, temperature on TRUTH_GRID (cached: many cases share a mean)."""
+    h = TRUTH_GRID.values
+    rho = np.exp(fitted_mean_log_density(h, latitude)) * dust_factor(h, dust)
+    p = hydrostatic_pressure(h, rho)
+    t = p / (rho * R_GAS_MARS)
+    w = wave_factor(h, wave_offset)
+    out = (rho * w, p * w, t)
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _check_seed(seed: object) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, Integral) or int(seed) < 0:
+        raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
+class MarsAtmosphere(Atmosphere):
+    """MarsGRAM-like stochastic truth atmosphere (see the module docstring).
+
+    Parameters: ``dust`` optical depth [0.1, 3]; ``wave_offset`` GRAM WaveA0 [0, 3];
+    ``seed`` integer >= 0 (numpy Generator; same seed, same profile bit for bit);
+    ``rpscale`` perturbation scale [0, 2]; ``latitude`` [rad], ``longitude`` [rad].
+    """
+
+    def __init__(
+        self,
+        dust: float = 0.1,
+        wave_offset: float = 1.0,
+        seed: int = 1,
+        rpscale: float = 1.0,
+        latitude: float = 46.0 * DEG,
+        longitude: float = 95.0 * DEG,
+    ) -> None:
+        self.dust = check_range("dust", dust, DUST_MIN, DUST_MAX)
+        self.wave_offset = check_range("wave_offset", wave_offset, 0.0, 3.0)
+        self.seed = _check_seed(seed)
+        self.rpscale = check_range("rpscale", rpscale, 0.0, RPSCALE_MAX)
+        self.latitude = check_range("latitude", latitude, -math.pi / 2, math.pi / 2, "rad")
+        self.longitude = check_range("longitude", longitude, -2 * math.pi, 2 * math.pi, "rad")
+        self.correlation_length = CORRELATION_LENGTH
+        rho_m, p_m, t_m = _mean_arrays(self.dust, self.wave_offset, self.latitude)
+        self._mean = AtmosphereTable(TRUTH_GRID, rho_m, p_m, t_m, sound_speed(t_m))
+        h = TRUTH_GRID.values
+        z = gauss_markov(TRUTH_GRID, self.correlation_length, np.random.default_rng(self.seed))
+        sig = relative_sigma(h)
+        rho = rho_m * (1.0 + split_deviation(z, sig, self.rpscale))
+        t = p_m / (rho * R_GAS_MARS)  # isobaric perturbation
+        self._table = AtmosphereTable(
+            TRUTH_GRID,
+            rho,
+            p_m,
+            t,
+            sound_speed(t),
+            mean_density=rho_m,
+            perturbation=z,
+            relative_sigma=sig,
+            rpscale=self.rpscale,
+            correlation_length=self.correlation_length,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"MarsAtmosphere(dust={self.dust!r}, wave_offset={self.wave_offset!r}, "
+            f"seed={self.seed!r}, rpscale={self.rpscale!r}, latitude={self.latitude!r}, "
+            f"longitude={self.longitude!r})"
+        )
+
+    def state(self, altitude: ArrayLike) -> AtmosphereState:
+        return self._table.state(altitude)
+
+    def mean_state(self, altitude: ArrayLike) -> AtmosphereState:
+        """The unperturbed state (dust and wave offset included, no random perturbation)."""
+        return self._mean.state(altitude)
+
+    def table(self, grid: AltitudeGrid = TRUTH_GRID) -> AtmosphereTable:
+        """The realised profile; on TRUTH_GRID (default) the stored table itself."""
+        return self._table.table(grid)
+
+
+def gauss_markov(
+    grid: AltitudeGrid, correlation_length: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Stationary standard-normal first-order Gauss-Markov process on ``grid``, top down.
+
+    z_top ~ N(0, 1); z <- a z + sqrt(1 - a^2) N(0, 1), a = exp(-step / L) (DESIGN s.3).
+    """
+    e = rng.standard_normal(grid.count)
+    a = math.exp(-grid.step / correlation_length)
+    b = math.sqrt(1.0 - a * a)
+    z = np.empty(grid.count)
+    z[-1] = e[-1]
+    for i in range(grid.count - 2, -1, -1):
+        z[i] = a * z[i + 1] + b * e[i]
+    return z
+
+
+def conditional_density(
+    table: AtmosphereTable, vehicle_altitude: ArrayLike, altitudes: ArrayLike
+) -> np.ndarray:
+    """The ideal causal density prediction [kg/m^3] given the profile at and above the vehicle.
+
+    At and above ``vehicle_altitude``: the truth (``table``). Below it, with d = h_v - h:
+    - with ``table.perturbation``: z(h) = z(h_v) exp(-d / L), mapped through the split transform
+      with ``table.relative_sigma`` (s(h) of DESIGN s.3 if absent) and ``table.rpscale`` around
+      ``table.mean_density``. z(h_v) exp(-d/L) is the conditional mean (= median) of the Gauss-
+      Markov z, and the transform is monotone, so this is the conditional *median* of density,
+      the predictor that minimises the expected absolute (percent) error;
+    - without a perturbation but with ``mean_density``: ln(rho/mean) at h_v decayed by exp(-d/L);
+    - with neither: ln(rho / rho_exp) at h_v held constant below, rho_exp being the default
+      ExponentialAtmosphere (the onboard model scaled to the density sensed at h_v).
+    ``vehicle_altitude`` and ``altitudes`` broadcast against each other.
+    """
+    hv, h = np.broadcast_arrays(
+        np.asarray(vehicle_altitude, dtype=float), np.asarray(altitudes, dtype=float)
+    )
+    truth = table.log_density(h)
+    below = h < hv
+    if not np.any(below):
+        return np.exp(truth)
+    decay = np.exp(-np.abs(hv - h) / table.correlation_length)
+    grid = table.grid
+    if table.mean_density is not None:
+        mean = AtmosphereTable(
+            grid, table.mean_density, table.pressure, table.temperature, table.sound_speed
+        )
+        log_mean_h = mean.log_density(h)
+        if table.perturbation is not None:
+            zv = table._lerp(table.perturbation, hv, clamp=True)
+            if table.relative_sigma is not None:
+                sig = table._lerp(table.relative_sigma, h, clamp=True)
+            else:
+                sig = relative_sigma(h)
+            pred = log_mean_h + np.log1p(split_deviation(zv * decay, sig, table.rpscale))
+        else:
+            dev_v = table.log_density(hv) - mean.log_density(hv)
+            pred = log_mean_h + dev_v * decay
+    else:
+        from rhoguide.atmosphere.exponential import ExponentialAtmosphere
+
+        ref = ExponentialAtmosphere()
+        pred = np.log(ref.density(h)) + table.log_density(hv) - np.log(ref.density(hv))
+    return np.exp(np.where(below, pred, truth))
+
+
+def ideal_relative_error(
+    target_altitudes: ArrayLike,
+    vehicle_altitude: ArrayLike,
+    rpscale: float = 1.0,
+    n_samples: int = 20_000,
+    seed: int = 0,
+    correlation_length: float = CORRELATION_LENGTH,
+) -> np.ndarray:
+    """Mean absolute percent error [%] of :func:`conditional_density` under the model.
+
+    Monte Carlo over z(h_v) ~ N(0, 1), z(h) = c z(h_v) + sqrt(1 - c^2) N(0, 1), c = exp(-d/L),
+    with the model's s(h) and ``rpscale`` (the mean cancels). Zero at and above the vehicle.
+    This is the irreducible error of any estimator that only sees the profile above it.
+    ``target_altitudes`` and ``vehicle_altitude`` [m] broadcast; the result has their shape.
+    Common random numbers are used for every altitude pair (same ``seed``, same draws).
+    """
+    rpscale = check_range("rpscale", rpscale, 0.0, RPSCALE_MAX)
+    n = int(check_range("n_samples", n_samples, 1, 1e8))
+    h, hv = np.broadcast_arrays(
+        np.asarray(target_altitudes, dtype=float), np.asarray(vehicle_altitude, dtype=float)
+    )
+    rng = np.random.default_rng(_check_seed(seed))
+    zv = rng.standard_normal(n)
+    e = rng.standard_normal(n)
+    out = np.zeros(h.shape)
+    for idx in zip(*np.nonzero(h < hv), strict=True):
+        c = math.exp(-(hv[idx] - h[idx]) / correlation_length)
+        s = relative_sigma(h[idx])
+        true = 1.0 + split_deviation(c * zv + math.sqrt(1.0 - c * c) * e, s, rpscale)
+        pred = 1.0 + split_deviation(c * zv, s, rpscale)
+        out[idx] = 100.0 * float(np.mean(np.abs(pred - true) / true))
+    return out

@@ -1,0 +1,278 @@
+"""Loader for real MarsGRAM output: LAT*.txt(.gz) multi-profile files and CPEG outN.csv sets.
+
+Every profile becomes an AtmosphereTable on TRUTH_GRID: ln(density) resampled with PCHIP,
+extended beyond the file's altitude range by extrapolating ln(density) linearly with the end
+scale height fitted (least squares) over the last ``END_FIT_POINTS`` levels; pressure by
+hydrostatic integration of the truth density (neither format has pressure); temperature from
+the file where present (CPEG ``Temp``, linear, held beyond the ends), else p / (rho R).
+
+Altitudes are taken as the files give them (``Var_X``, ``HgtMOLA``: height above GRAM's
+reference surface, not above the sphere R_MARS), so that a file's 0 km is the table's 0 km.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import re
+import tarfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from rhoguide.atmosphere.base import (
+    CORRELATION_LENGTH,
+    TRUTH_GRID,
+    AltitudeGrid,
+    AtmosphereTable,
+    hydrostatic_pressure,
+    sound_speed,
+)
+from rhoguide.atmosphere.mars import inverse_split_deviation, relative_sigma
+from rhoguide.constants import KM, R_GAS_MARS
+
+#: Levels (1 km apart in both formats) used to fit each end's scale height.
+END_FIT_POINTS = 6
+_CSV_NAME = re.compile(r"(?:^|/)out(\d+)\.csv$")
+
+
+def _resample_log(h: np.ndarray, values: np.ndarray, grid_h: np.ndarray) -> np.ndarray:
+    """PCHIP in ln(values) inside [h0, h1], linear ln extrapolation with fitted end slopes."""
+    y = np.log(values)
+    out = PchipInterpolator(h, y, extrapolate=False)(grid_h)
+    k = min(END_FIT_POINTS, len(h))
+    for sl, mask in ((slice(0, k), grid_h < h[0]), (slice(-k, None), grid_h > h[-1])):
+        if np.any(mask):
+            slope = np.polyfit(h[sl], y[sl], 1)[0] if k > 1 else 0.0
+            end = 0 if sl.start == 0 else -1
+            out[mask] = y[end] + slope * (grid_h[mask] - h[end])
+    return np.exp(out)
+
+
+def _lin_hold(h: np.ndarray, values: np.ndarray, grid_h: np.ndarray) -> np.ndarray:
+    return np.interp(grid_h, h, values)
+
+
+def profile_table(
+    altitude: np.ndarray,
+    density: np.ndarray,
+    mean_density: np.ndarray | None = None,
+    sigma: np.ndarray | None = None,
+    temperature: np.ndarray | None = None,
+    grid: AltitudeGrid = TRUTH_GRID,
+    rpscale: float = 1.0,
+) -> AtmosphereTable:
+    """Resample one profile (altitude [m], SI values) to ``grid`` as an AtmosphereTable.
+
+    With a mean, ``perturbation`` is z recovered by inverting GRAM's split transform with
+    ``sigma`` (s(h) of DESIGN s.3 when the file gives none).
+    """
+    order = np.argsort(altitude)
+    h = np.asarray(altitude, dtype=float)[order]
+    keep = np.r_[True, np.diff(h) > 0]  # drop repeated levels
+    h = h[keep]
+
+    def sel(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.asarray(a, dtype=float)[order][keep]
+
+    gh = grid.values
+    rho = _resample_log(h, sel(density), gh)  # type: ignore[arg-type]
+    p = hydrostatic_pressure(gh, rho)
+    t_file = sel(temperature)
+    t = p / (rho * R_GAS_MARS) if t_file is None else _lin_hold(h, t_file, gh)
+    mean = sig = z = None
+    m_file = sel(mean_density)
+    if m_file is not None:
+        mean = _resample_log(h, m_file, gh)
+        s_file = sel(sigma)
+        sig = relative_sigma(gh) if s_file is None else _lin_hold(h, s_file, gh)
+        z = inverse_split_deviation(rho / mean - 1.0, sig, rpscale)
+    return AtmosphereTable(
+        grid,
+        rho,
+        p,
+        t,
+        sound_speed(t),
+        mean_density=mean,
+        perturbation=z,
+        relative_sigma=sig,
+        rpscale=rpscale,
+        correlation_length=CORRELATION_LENGTH,
+    )
+
+
+class MarsGramProfiles(Sequence[AtmosphereTable]):
+    """Sequence of MarsGRAM profiles; ``profiles[i]`` is an AtmosphereTable on ``grid``."""
+
+    def __init__(self, source: Path, grid: AltitudeGrid = TRUTH_GRID) -> None:
+        self.source = source
+        self.grid = grid
+
+    def __len__(self) -> int:
+        raise NotImplementedError
+
+    def _load(self, i: int) -> AtmosphereTable:
+        raise NotImplementedError
+
+    def _index(self, i: int) -> int:
+        n = len(self)
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+            raise TypeError(f"profile index must be an integer, got {i!r}")
+        j = int(i) + n if i < 0 else int(i)
+        if not 0 <= j < n:
+            raise IndexError(
+                f"profile index {i} out of range: {self.source} has {n} profiles, "
+                f"valid indices 0..{n - 1} (or -{n}..-1)"
+            )
+        return j
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self._load(j) for j in range(*i.indices(len(self)))]
+        return self._load(self._index(i))
+
+    def __iter__(self) -> Iterator[AtmosphereTable]:
+        for j in range(len(self)):
+            yield self._load(j)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.source)!r}, {len(self)} profiles)"
+
+
+class LatProfiles(MarsGramProfiles):
+    """A MarsGRAM 2010 LAT*.txt(.gz) file: one header line, profiles split where altitude resets.
+
+    Truth DENSTOT, mean DENSAV, relative sigma DENSHI / DENSAV - 1, rpscale 1 (the files'
+    setting, see data/marsgram/README.md).
+    """
+
+    def __init__(self, source: Path, grid: AltitudeGrid = TRUTH_GRID) -> None:
+        super().__init__(source, grid)
+        opener = gzip.open if source.suffix == ".gz" else open
+        with opener(source, "rt") as f:
+            header = f.readline().lstrip("#").split()
+            data = np.loadtxt(f, ndmin=2)
+        need = ["Var_X", "DENSAV", "DENSHI", "DENSTOT"]
+        missing = [c for c in need if c not in header]
+        if missing or data.shape[1] != len(header):
+            raise ValueError(f"{source}: not a MarsGRAM LAT file (columns {missing} missing)")
+        col = {c: data[:, header.index(c)] for c in need}
+        starts = np.r_[0, np.nonzero(np.diff(col["Var_X"]) <= 0)[0] + 1, len(data)]
+        self._bounds = list(zip(starts[:-1], starts[1:], strict=True))
+        self._col = col
+
+    def __len__(self) -> int:
+        return len(self._bounds)
+
+    def _load(self, i: int) -> AtmosphereTable:
+        a, b = self._bounds[i]
+        c = {k: v[a:b] for k, v in self._col.items()}
+        return profile_table(
+            c["Var_X"] * KM,
+            c["DENSTOT"],
+            mean_density=c["DENSAV"],
+            sigma=c["DENSHI"] / c["DENSAV"] - 1.0,
+            grid=self.grid,
+        )
+
+
+def _parse_cpeg(text: bytes | str, name: str, grid: AltitudeGrid) -> AtmosphereTable:
+    if isinstance(text, bytes):
+        text = text.decode()
+    lines = text.splitlines()
+    header = [c.strip() for c in lines[0].split(",")]
+    need = ["HgtMOLA", "Denkgm3", "Temp", "DensP"]
+    missing = [c for c in need if c not in header]
+    if missing:
+        raise ValueError(f"{name}: not a CPEG MarsGRAM csv (columns {missing} missing)")
+    data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
+    col = {c: data[:, header.index(c)] for c in need}
+    return profile_table(
+        col["HgtMOLA"] * KM,
+        col["DensP"],
+        mean_density=col["Denkgm3"],
+        temperature=col["Temp"],
+        grid=grid,
+    )
+
+
+class CsvDirProfiles(MarsGramProfiles):
+    """A directory of CPEG ``outN.csv`` files, ordered by N; each file parsed on access."""
+
+    def __init__(self, source: Path, grid: AltitudeGrid = TRUTH_GRID) -> None:
+        super().__init__(source, grid)
+        files = []
+        for p in source.rglob("out*.csv"):
+            m = _CSV_NAME.search(p.as_posix())
+            if m:
+                files.append((int(m.group(1)), p))
+        if not files:
+            raise ValueError(f"{source}: no MarsGRAM outN.csv files found")
+        self._files = [p for _, p in sorted(files)]
+
+    def __len__(self) -> int:
+        return len(self._files)
+
+    def _load(self, i: int) -> AtmosphereTable:
+        p = self._files[i]
+        return _parse_cpeg(p.read_bytes(), str(p), self.grid)
+
+
+class CsvTarProfiles(MarsGramProfiles):
+    """A .tar(.gz) of CPEG ``outN.csv`` files, ordered by N.
+
+    Nothing is read until first use; then one streaming pass keeps the raw bytes of every
+    member (about 46 MB for the 5000-file set: a gzip stream cannot be seeked cheaply), and
+    each profile is parsed only when indexed.
+    """
+
+    def __init__(self, source: Path, grid: AltitudeGrid = TRUTH_GRID) -> None:
+        super().__init__(source, grid)
+        if not tarfile.is_tarfile(source):
+            raise ValueError(f"{source}: not a tar archive")
+        self._raw: list[bytes] | None = None
+
+    def _members(self) -> list[bytes]:
+        if self._raw is None:
+            found: list[tuple[int, bytes]] = []
+            with tarfile.open(self.source, "r:*") as tar:
+                for m in tar:
+                    match = _CSV_NAME.search(m.name)
+                    if m.isfile() and match:
+                        f = tar.extractfile(m)
+                        assert f is not None
+                        found.append((int(match.group(1)), f.read()))
+            if not found:
+                raise ValueError(f"{self.source}: no MarsGRAM outN.csv files in the archive")
+            self._raw = [b for _, b in sorted(found, key=lambda t: t[0])]
+        return self._raw
+
+    def __len__(self) -> int:
+        return len(self._members())
+
+    def _load(self, i: int) -> AtmosphereTable:
+        return _parse_cpeg(self._members()[i], f"{self.source}[{i}]", self.grid)
+
+
+def load_marsgram(path: str | Path, grid: AltitudeGrid = TRUTH_GRID) -> MarsGramProfiles:
+    """Open real MarsGRAM output: a LAT*.txt(.gz) file, or a directory / .tar(.gz) of outN.csv.
+
+    Returns a lazy sequence: ``len(profiles)``, ``profiles[i]`` -> AtmosphereTable on ``grid``
+    (for CSV sets, index i is the i-th file in numeric order of N).
+    """
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"MarsGRAM output not found: {p}")
+    name = p.name.lower()
+    if p.is_dir():
+        return CsvDirProfiles(p, grid)
+    if name.endswith((".tar.gz", ".tgz", ".tar")):
+        return CsvTarProfiles(p, grid)
+    if name.endswith((".txt", ".txt.gz")):
+        return LatProfiles(p, grid)
+    raise ValueError(
+        f"unknown MarsGRAM format: {p} (expected LAT*.txt[.gz], a directory or .tar.gz of "
+        "outN.csv files)"
+    )
