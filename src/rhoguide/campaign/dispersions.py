@@ -1,0 +1,262 @@
+"""Dispersion specifications and per-case draws.
+
+A :class:`DispersionSpec` says *what* varies from case to case; it knows nothing about the
+simulator. :func:`draw` turns ``(spec, campaign_seed, case_index)`` into the case's
+:class:`CaseParams` using a generator seeded with ``[campaign_seed, case_index]`` only, so any
+single case can be re-flown by its index, whatever the chunking, the number of workers or the
+backend. No global RNG state is touched.
+
+Spec strings (what ``--dispersions`` and :attr:`CampaignConfig.dispersions` take):
+
+``paper``
+    Table 5 of the paper: dust optical depth U(0.1, 3.0), mean wave offset U(1.5, 2.5),
+    GRAM-like random seed integer U(1, 9e8), perturbation scale 2.
+``nominal``
+    dust 0.1, wave offset 1, perturbation scale 0 (the unperturbed mean atmosphere).
+``uniform:dust=LO..HI,wave=LO..HI,rpscale=X``
+    user-defined uniform ranges (a single number fixes a parameter; omitted keys keep the
+    ``paper`` values). Ranges are validated: dust in [0.1, 3.0], wave offset in [0.1, 3.0],
+    perturbation scale in [0, 2] (GRAM's cap).
+``gram:PATH``
+    case *i* flies profile *i* of ``rhoguide.atmosphere.load_marsgram(PATH)``. Profiles are
+    **not** wrapped: a campaign with more cases than profiles is refused (a wrapped campaign
+    would fly the same atmosphere twice and overstate its sample size). The drawn dust, wave
+    offset and perturbation scale are NaN and the atmosphere seed is -1 (they are properties
+    of the file, not of the draw); the noise seed is drawn as for every other spec.
+
+Every spec draws the same variates in the same order, so the noise seed of case *i* does not
+depend on the spec.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from rhoguide.errors import ConfigError, check_range
+
+if TYPE_CHECKING:
+    from rhoguide.atmosphere import AtmosphereTable
+
+__all__ = [
+    "SEED_RANGE",
+    "CaseParams",
+    "DispersionSpec",
+    "draw",
+    "draw_many",
+    "gram_profile_count",
+    "parse_dispersions",
+    "truth_table",
+]
+
+#: GRAM-like random seed range (paper Table 5: U(1, 9e8)), inclusive.
+SEED_RANGE: tuple[int, int] = (1, 900_000_000)
+_DUST_LIMITS = (0.1, 3.0)
+_WAVE_LIMITS = (0.1, 3.0)
+_RPSCALE_LIMITS = (0.0, 2.0)
+PRESETS: tuple[str, ...] = ("paper", "nominal", "uniform:...", "gram:PATH")
+
+
+@dataclass(frozen=True)
+class DispersionSpec:
+    """What varies between cases. Build it with :func:`parse_dispersions` or the classmethods.
+
+    Attributes:
+        kind: ``"uniform"`` (dust, wave and seed drawn) or ``"gram"`` (profiles from a file).
+        dust: (low, high) of the uniform dust optical depth [-]; low == high fixes it.
+        wave_offset: (low, high) of the uniform mean wave offset (GRAM ``WaveA0``) [-].
+        rpscale: density perturbation scale [-]; 0 gives the mean atmosphere.
+        gram_path: MarsGRAM output for ``kind == "gram"``.
+        name: the canonical spec string (round-trips through :func:`parse_dispersions`).
+    """
+
+    kind: Literal["uniform", "gram"]
+    dust: tuple[float, float] = (0.1, 3.0)
+    wave_offset: tuple[float, float] = (1.5, 2.5)
+    rpscale: float = 2.0
+    gram_path: str | None = None
+    name: str = "paper"
+
+    def __post_init__(self) -> None:
+        if self.kind == "gram":
+            if not self.gram_path:
+                raise ConfigError("dispersions gram:PATH needs a path")
+            return
+        if self.kind != "uniform":
+            raise ConfigError(f"dispersion kind must be 'uniform' or 'gram', got {self.kind!r}")
+        for field, (lo, hi), limits in (
+            ("dust", self.dust, _DUST_LIMITS),
+            ("wave", self.wave_offset, _WAVE_LIMITS),
+        ):
+            check_range(f"dispersions {field} low", lo, *limits)
+            check_range(f"dispersions {field} high", hi, *limits)
+            if lo > hi:
+                raise ConfigError(f"dispersions {field} range {lo}..{hi} has low > high")
+        check_range("dispersions rpscale", self.rpscale, *_RPSCALE_LIMITS)
+
+    @classmethod
+    def paper(cls) -> DispersionSpec:
+        """Paper Table 5."""
+        return cls("uniform", (0.1, 3.0), (1.5, 2.5), 2.0, None, "paper")
+
+    @classmethod
+    def nominal(cls) -> DispersionSpec:
+        """The unperturbed mean atmosphere at dust 0.1, wave offset 1."""
+        return cls("uniform", (0.1, 0.1), (1.0, 1.0), 0.0, None, "nominal")
+
+    @classmethod
+    def uniform(
+        cls,
+        dust: tuple[float, float] | float = (0.1, 3.0),
+        wave_offset: tuple[float, float] | float = (1.5, 2.5),
+        rpscale: float = 2.0,
+    ) -> DispersionSpec:
+        """A user-defined uniform spec (validated ranges, see the module docstring)."""
+        d = _as_range(dust)
+        w = _as_range(wave_offset)
+        name = f"uniform:dust={_fmt(d)},wave={_fmt(w)},rpscale={float(rpscale):g}"
+        return cls("uniform", d, w, float(rpscale), None, name)
+
+    @classmethod
+    def gram(cls, path: str) -> DispersionSpec:
+        """Case i flies profile i of ``load_marsgram(path)``."""
+        return cls("gram", (math.nan, math.nan), (math.nan, math.nan), math.nan, str(path),
+                   f"gram:{path}")
+
+
+def _as_range(value: tuple[float, float] | float) -> tuple[float, float]:
+    if isinstance(value, (int, float)):
+        return (float(value), float(value))
+    lo, hi = value
+    return (float(lo), float(hi))
+
+
+def _fmt(r: tuple[float, float]) -> str:
+    return f"{r[0]:g}" if r[0] == r[1] else f"{r[0]:g}..{r[1]:g}"
+
+
+def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
+    """Parse a spec string (see the module docstring); raise ConfigError naming the choices."""
+    if isinstance(text, DispersionSpec):
+        return text
+    s = str(text).strip()
+    if s == "paper":
+        return DispersionSpec.paper()
+    if s == "nominal":
+        return DispersionSpec.nominal()
+    if s.startswith("gram:"):
+        return DispersionSpec.gram(s[len("gram:"):])
+    if s.startswith("uniform:") or s == "uniform":
+        kwargs: dict[str, tuple[float, float] | float] = {}
+        body = s[len("uniform:"):] if ":" in s else ""
+        keys = {"dust": "dust", "wave": "wave_offset", "wave_offset": "wave_offset",
+                "rpscale": "rpscale"}
+        for item in filter(None, (p.strip() for p in body.split(","))):
+            key, sep, val = item.partition("=")
+            if not sep or key.strip() not in keys:
+                raise ConfigError(
+                    f"dispersions: bad item {item!r}; expected dust=LO..HI, wave=LO..HI, "
+                    "rpscale=X"
+                )
+            try:
+                lo, _, hi = val.partition("..")
+                rng = (float(lo), float(hi or lo))
+            except ValueError:
+                raise ConfigError(f"dispersions: {key.strip()} value {val!r} is not a number "
+                                  "or a range LO..HI") from None
+            name = keys[key.strip()]
+            kwargs[name] = rng[0] if name == "rpscale" else rng
+        return DispersionSpec.uniform(**kwargs)  # type: ignore[arg-type]
+    raise ConfigError(
+        f"dispersions = {s!r} is not one of: paper, nominal, gram:PATH, "
+        "uniform:dust=LO..HI,wave=LO..HI,rpscale=X"
+    )
+
+
+@dataclass(frozen=True)
+class CaseParams:
+    """One case's draw. SI / dimensionless; NaN or -1 where a spec does not define a value.
+
+    Attributes:
+        case_index: the case's index in the campaign (0-based).
+        dust: dust optical depth [-].
+        wave_offset: mean wave offset (GRAM ``WaveA0``) [-].
+        atmosphere_seed: seed of the truth atmosphere's random perturbation (-1: none).
+        rpscale: density perturbation scale [-].
+        profile_index: MarsGRAM profile flown (``gram:PATH``), else -1.
+        noise_seed: seed of the case's measurement noise stream.
+    """
+
+    case_index: int
+    dust: float
+    wave_offset: float
+    atmosphere_seed: int
+    rpscale: float
+    profile_index: int
+    noise_seed: int
+
+
+def draw(spec: DispersionSpec, campaign_seed: int, case_index: int) -> CaseParams:
+    """Draw case ``case_index`` from ``np.random.default_rng([campaign_seed, case_index])``."""
+    if campaign_seed < 0 or case_index < 0:
+        raise ConfigError(f"seed and case index must be >= 0, got {campaign_seed}, {case_index}")
+    rng = np.random.default_rng([int(campaign_seed), int(case_index)])
+    # Always the same variates in the same order, whatever the spec.
+    u_dust, u_wave = rng.random(2)
+    atmosphere_seed = int(rng.integers(SEED_RANGE[0], SEED_RANGE[1], endpoint=True))
+    noise_seed = int(rng.integers(0, 2**63 - 1))
+    if spec.kind == "gram":
+        return CaseParams(int(case_index), math.nan, math.nan, -1, math.nan, int(case_index),
+                          noise_seed)
+    dust = spec.dust[0] + (spec.dust[1] - spec.dust[0]) * float(u_dust)
+    wave = spec.wave_offset[0] + (spec.wave_offset[1] - spec.wave_offset[0]) * float(u_wave)
+    return CaseParams(int(case_index), float(dust), float(wave), atmosphere_seed,
+                      float(spec.rpscale), -1, noise_seed)
+
+
+def draw_many(spec: DispersionSpec, campaign_seed: int, case_indices: range | list[int]
+              ) -> list[CaseParams]:
+    """:func:`draw` for several indices (identical to drawing them one by one)."""
+    return [draw(spec, campaign_seed, int(i)) for i in case_indices]
+
+
+@functools.lru_cache(maxsize=4)
+def _gram_profiles(path: str):  # noqa: ANN202 - MarsGramProfiles, imported lazily
+    from rhoguide.atmosphere import load_marsgram
+
+    return load_marsgram(path)
+
+
+def gram_profile_count(spec: DispersionSpec) -> int:
+    """Number of profiles behind a ``gram:PATH`` spec."""
+    if spec.kind != "gram" or spec.gram_path is None:
+        raise ConfigError(f"dispersions {spec.name!r} is not a gram:PATH spec")
+    return len(_gram_profiles(spec.gram_path))
+
+
+def truth_table(params: CaseParams, spec: DispersionSpec, latitude: float, longitude: float
+                ) -> AtmosphereTable:
+    """The case's truth atmosphere on ``TRUTH_GRID``. ``latitude``/``longitude`` in rad."""
+    if spec.kind == "gram":
+        assert spec.gram_path is not None
+        profiles = _gram_profiles(spec.gram_path)
+        if not 0 <= params.profile_index < len(profiles):
+            raise ConfigError(
+                f"case {params.case_index} needs MarsGRAM profile {params.profile_index}, but "
+                f"{spec.gram_path} holds {len(profiles)} profiles (profiles are not reused)"
+            )
+        return profiles[params.profile_index]
+    from rhoguide.atmosphere import MarsAtmosphere
+
+    return MarsAtmosphere(
+        dust=params.dust,
+        wave_offset=params.wave_offset,
+        seed=params.atmosphere_seed,
+        rpscale=params.rpscale,
+        latitude=latitude,
+        longitude=longitude,
+    ).table()

@@ -1,0 +1,320 @@
+"""Run picklable chunk tasks serially, in local processes, or on Dask.
+
+``execute(tasks, fn, on_result, ...)`` calls the module-level function ``fn(task) -> Dataset``
+for every task and hands each result to ``on_result(task, ds)`` *in the driver* as soon as it
+arrives (as completed), so the driver writes each shard as it finishes. Results never depend on
+the backend or the number of workers: the work split is fixed by the tasks.
+
+Worker processes run single-threaded numerical libraries (``NUMBA_NUM_THREADS``,
+``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``, ``OPENBLAS_NUM_THREADS`` = 1, torch and numba set to one
+thread), so K workers use K cores. Local processes use the ``spawn`` start method, which is
+safe with numba and torch thread pools.
+
+On KeyboardInterrupt pending work is cancelled, shards already written are kept, and
+:class:`CampaignInterrupted` is raised with a message that says how to resume.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from typing import Any, Literal, Protocol
+
+import xarray as xr
+
+from rhoguide.errors import ConfigError
+
+__all__ = [
+    "BACKENDS",
+    "CampaignInterrupted",
+    "ChunkFailed",
+    "ChunkTaskLike",
+    "execute",
+    "validate_scheduler_address",
+]
+
+Backend = Literal["serial", "local", "dask"]
+BACKENDS: tuple[str, ...] = ("local", "dask", "serial")
+_THREAD_ENV = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+               "OPENBLAS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+class ChunkTaskLike(Protocol):
+    chunk: int
+
+    @property
+    def n_cases(self) -> int: ...
+
+
+class CampaignInterrupted(KeyboardInterrupt):
+    """The run was interrupted; finished shards are on disk."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class ChunkFailed(RuntimeError):
+    """A chunk task raised (a bug, not a failed trajectory: those are status codes)."""
+
+
+def _init_worker() -> None:
+    """Single-threaded numerics inside a worker process."""
+    for k in _THREAD_ENV:
+        os.environ[k] = "1"
+    if "numba" in sys.modules:
+        try:
+            sys.modules["numba"].set_num_threads(1)
+        except Exception:  # noqa: BLE001 - numba may be configured with fewer threads already
+            pass
+    if "torch" in sys.modules:
+        torch = sys.modules["torch"]
+        torch.set_num_threads(1)
+
+
+def _set_thread_env() -> dict[str, str | None]:
+    saved = {k: os.environ.get(k) for k in _THREAD_ENV}
+    os.environ.update({k: "1" for k in _THREAD_ENV})
+    return saved
+
+
+def _restore_env(saved: dict[str, str | None]) -> None:
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+@contextmanager
+def _single_threaded_env() -> Iterator[None]:
+    """Set thread-count variables while worker processes are started (they inherit them)."""
+    saved = _set_thread_env()
+    try:
+        yield
+    finally:
+        _restore_env(saved)
+
+
+def validate_scheduler_address(address: str) -> str:
+    """Return ``address`` if it parses as a Dask scheduler address, else raise ConfigError."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    msg = (f"--scheduler {address!r} is not a Dask scheduler address; expected "
+           "tcp://HOST:PORT (or tls://, ucx://, inproc://)")
+    try:
+        scheme, loc = parse_address(address, strict=False)
+        if scheme in ("tcp", "tls"):
+            host, port = parse_host_port(loc)
+            if not host or port is None or not 0 < int(port) < 65536:
+                raise ValueError
+    except (ValueError, TypeError):
+        raise ConfigError(msg) from None
+    return address
+
+
+class _Progress:
+    def __init__(self, total_cases: int, done_cases: int, enabled: bool) -> None:
+        self._p = None
+        if enabled:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._p = Progress(
+                TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
+                TextColumn("cases"), TextColumn("{task.fields[rate]}"),
+                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                console=Console(stderr=True), transient=False,
+            )
+            self._task = self._p.add_task("cases", total=total_cases, completed=done_cases,
+                                          rate="")
+            self._start_done = done_cases
+            import time
+
+            self._t0 = time.perf_counter()
+
+    def __enter__(self) -> _Progress:
+        if self._p is not None:
+            self._p.start()
+        return self
+
+    def advance(self, n: int) -> None:
+        if self._p is None:
+            return
+        import time
+
+        self._p.advance(self._task, n)
+        done = self._p.tasks[0].completed - self._start_done
+        dt = time.perf_counter() - self._t0
+        self._p.update(self._task, rate=f"{done / dt:.1f} cases/s" if dt > 0 else "")
+
+    def __exit__(self, *exc: object) -> None:
+        if self._p is not None:
+            self._p.stop()
+
+
+def execute(
+    tasks: Sequence[Any],
+    fn: Callable[[Any], xr.Dataset],
+    on_result: Callable[[Any, xr.Dataset], None],
+    backend: Backend = "local",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+    total_cases: int | None = None,
+    done_cases: int = 0,
+    resume_hint: str = "rerun with --resume",
+) -> None:
+    """Run ``fn`` on every task; call ``on_result(task, ds)`` in the driver as each finishes.
+
+    Args:
+        tasks: picklable task objects with ``chunk`` and ``n_cases``.
+        fn: a module-level (picklable) function.
+        backend: ``serial`` (in this process), ``local`` (process pool) or ``dask``.
+        workers: worker processes (default ``os.cpu_count()``); ignored by ``serial`` and by
+            ``dask`` with a ``scheduler``.
+        scheduler: address of a running Dask scheduler (``dask`` only).
+        progress: show a rich progress bar on stderr.
+        total_cases / done_cases: for the progress bar (cases in the whole campaign / done).
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"--backend {backend!r} is not one of {', '.join(BACKENDS)}")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers = {workers} must be >= 1")
+    if scheduler is not None and backend != "dask":
+        raise ConfigError("--scheduler needs --backend dask")
+    total = total_cases if total_cases is not None else done_cases + sum(t.n_cases for t in tasks)
+    n_workers = workers or os.cpu_count() or 1
+    finished: list[int] = []
+
+    def handle(task: Any, ds: xr.Dataset) -> None:
+        on_result(task, ds)
+        finished.append(task.chunk)
+        bar.advance(task.n_cases)
+
+    with _Progress(total, done_cases, progress) as bar:
+        try:
+            if not tasks:
+                return
+            if backend == "serial":
+                for t in tasks:
+                    handle(t, _call(fn, t))
+            elif backend == "local":
+                _run_local(tasks, fn, handle, n_workers)
+            else:
+                _run_dask(tasks, fn, handle, n_workers, scheduler)
+        except KeyboardInterrupt:
+            left = len(tasks) - len(finished)
+            raise CampaignInterrupted(
+                f"interrupted: {len(finished)} of {len(tasks)} chunks of this run finished and "
+                f"are saved, {left} cancelled; {resume_hint} to finish the campaign"
+            ) from None
+
+
+def _call(fn: Callable[[Any], xr.Dataset], task: Any) -> xr.Dataset:
+    try:
+        return fn(task)
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:
+        raise ChunkFailed(f"chunk {task.chunk} failed: {type(exc).__name__}: {exc}") from exc
+
+
+def _mp_context() -> mp.context.BaseContext:
+    # spawn, not forkserver: a spawned child inherits the environment at spawn time (so the
+    # thread-count variables reach numpy/numba before they load); a forkserver child inherits
+    # the server's, which may predate them. Both are safe with numba/torch thread pools.
+    return mp.get_context("spawn")
+
+
+def _run_local(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset],
+               handle: Callable[[Any, xr.Dataset], None], workers: int) -> None:
+    # Workers start lazily on submit and inherit the environment then (spawn).
+    saved = _set_thread_env()
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
+                               mp_context=_mp_context(), initializer=_init_worker)
+    clean = False
+    try:
+        pending: dict[Future[xr.Dataset], Any] = {pool.submit(fn, t): t for t in tasks}
+        _restore_env(saved)
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in sorted(done, key=lambda f: pending[f].chunk):
+                task = pending.pop(fut)
+                try:
+                    ds = fut.result()
+                except Exception as exc:
+                    raise ChunkFailed(
+                        f"chunk {task.chunk} failed: {type(exc).__name__}: {exc}"
+                    ) from exc
+                handle(task, ds)
+        clean = True
+    finally:
+        # On error or Ctrl-C: drop queued work, do not wait for running chunks.
+        pool.shutdown(wait=clean, cancel_futures=not clean)
+        _restore_env(saved)
+
+
+def _run_dask(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset],
+              handle: Callable[[Any, xr.Dataset], None], workers: int,
+              scheduler: str | None) -> None:
+    import logging
+    import uuid
+
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        with _single_threaded_env():
+            cluster = LocalCluster(n_workers=min(workers, len(tasks)), threads_per_worker=1,
+                                   processes=True, dashboard_address=None,
+                                   silence_logs=logging.WARNING)
+        client = Client(cluster)
+    else:
+        validate_scheduler_address(scheduler)
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(
+                f"--scheduler {scheduler!r}: cannot connect to a Dask scheduler ({exc})"
+            ) from None
+    futures = []
+    try:
+        client.run(_init_worker)
+        run_id = uuid.uuid4().hex[:8]
+        futures = [client.submit(fn, t, key=f"rhoguide-chunk-{t.chunk:05d}-{run_id}", pure=False)
+                   for t in tasks]
+        by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
+        for fut in as_completed(futures):
+            task = by_key[fut.key]
+            try:
+                ds = fut.result()
+            except Exception as exc:
+                raise ChunkFailed(
+                    f"chunk {task.chunk} failed: {type(exc).__name__}: {exc}"
+                ) from exc
+            fut.release()
+            handle(task, ds)
+    finally:
+        if futures:
+            try:
+                client.cancel(futures)
+            except Exception:  # noqa: BLE001 - best effort while shutting down
+                pass
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,418 @@
+"""Monte Carlo campaigns: config, chunk task, and the driver.
+
+``run_campaign(config, out_dir)`` splits cases ``0..cases-1`` into fixed chunks of
+``config.chunk_size`` (the split depends on the config only, never on workers or backend),
+runs the chunks that are not on disk yet through an executor, writes each shard as it arrives,
+then merges ``cases.nc`` and writes ``summary.json``. Case *i* is fully determined by
+``(config, i)``: its dispersions come from :func:`rhoguide.campaign.dispersions.draw` and its
+noise stream from the drawn ``noise_seed``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from rhoguide.campaign import storage
+from rhoguide.campaign.dispersions import (
+    CaseParams,
+    DispersionSpec,
+    draw_many,
+    gram_profile_count,
+    parse_dispersions,
+    truth_table,
+)
+from rhoguide.campaign.executors import Backend, execute
+from rhoguide.errors import ConfigError
+
+__all__ = [
+    "TARGET_ALTITUDES",
+    "CampaignConfig",
+    "CampaignResult",
+    "ChunkTask",
+    "chunk_tasks",
+    "result_to_dataset",
+    "run_campaign",
+    "run_chunk",
+]
+
+#: LSTM target grid, 4..80 km every 2 km [m] (DESIGN s.5).
+TARGET_ALTITUDES: np.ndarray = np.arange(4, 81, 2) * 1e3
+_PARAM_FIELDS = ("dust", "wave_offset", "atmosphere_seed", "rpscale", "profile_index",
+                 "noise_seed")
+
+
+def _version() -> str:
+    from rhoguide import __version__
+
+    return __version__
+
+
+def _to_plain(obj: Any) -> Any:
+    """JSON-ready form of a config object (dataclass, mapping or None)."""
+    if obj is None:
+        return None
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, Mapping):
+        return {str(k): _to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_to_plain(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    return obj
+
+
+def _build(kind: str, value: Any) -> Any:
+    """Mission / Vehicle / guidance config object from an object, a dict or None (default)."""
+    cls = _config_class(kind)
+    if value is None:
+        return cls() if cls is not None else None
+    if isinstance(value, Mapping):
+        if cls is None:
+            raise ConfigError(f"{kind}: no config class available to build it from a dict")
+        try:
+            return cls(**dict(value))
+        except TypeError as exc:
+            names = ", ".join(f.name for f in dataclasses.fields(cls))
+            raise ConfigError(f"{kind}: {exc}; allowed fields: {names}") from None
+    return value
+
+
+def _config_class(kind: str) -> Any:
+    if kind == "mission":
+        from rhoguide.mission import Mission
+
+        return Mission
+    if kind == "vehicle":
+        from rhoguide.vehicle import Vehicle
+
+        return Vehicle
+    try:  # the guidance package is written alongside; take its config class when present
+        import rhoguide.guidance as g
+    except ImportError:
+        return None
+    for name in ("GuidanceConfig", "FNPEGConfig", "FNPEGSettings", "GuidanceSettings"):
+        if hasattr(g, name):
+            return getattr(g, name)
+    return None
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """Everything that determines a campaign's results (and nothing that does not).
+
+    Attributes:
+        estimator: estimator name for ``rhoguide.estimators.make_estimator``.
+        cases: number of cases (>= 1).
+        estimator_options: keyword options for the estimator (JSON-able).
+        dispersions: dispersion spec string (see ``rhoguide.campaign.dispersions``).
+        seed: campaign seed (>= 0); case i draws from ``default_rng([seed, i])``.
+        chunk_size: cases per chunk (fixed by the config so results do not depend on workers).
+        noise: fly with the paper's measurement noise (``sensors.NoiseModel()``).
+        gamma0: entry flight-path angle [rad]; None keeps the mission's default.
+        save_dataset: also record features, truth density on the LSTM grid, etc.
+        mission, vehicle, guidance: config objects, dicts of their fields, or None (defaults).
+    """
+
+    estimator: str
+    cases: int
+    estimator_options: Mapping[str, Any] = field(default_factory=dict)
+    dispersions: str = "paper"
+    seed: int = 0
+    chunk_size: int = 50
+    noise: bool = False
+    gamma0: float | None = None
+    save_dataset: bool = False
+    mission: Any = None
+    vehicle: Any = None
+    guidance: Any = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.estimator, str) or not self.estimator:
+            raise ConfigError(f"estimator must be a non-empty name, got {self.estimator!r}")
+        for name, low in (("cases", 1), ("chunk_size", 1), ("seed", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ConfigError(f"{name} must be an integer >= {low}, got {v!r}")
+        if self.gamma0 is not None:
+            g = float(self.gamma0)
+            if not math.isfinite(g) or not -math.pi / 3 <= g <= 0.0:
+                raise ConfigError(f"gamma0 = {self.gamma0!r} rad is outside [-pi/3, 0] rad")
+        spec = parse_dispersions(self.dispersions)
+        object.__setattr__(self, "dispersions", spec.name)
+        object.__setattr__(self, "estimator_options", dict(self.estimator_options))
+        for kind in ("mission", "vehicle", "guidance"):
+            object.__setattr__(self, kind, _build(kind, getattr(self, kind)))
+        if self.gamma0 is not None and self.mission is not None:
+            object.__setattr__(self, "mission", self.mission.with_gamma0(float(self.gamma0)))
+
+    @property
+    def spec(self) -> DispersionSpec:
+        return parse_dispersions(self.dispersions)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.cases // self.chunk_size)
+
+    @property
+    def entry_flight_path_angle(self) -> float | None:
+        m = self.mission
+        return None if m is None else float(m.entry_flight_path_angle)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved config (what ``config.json`` holds), JSON-ready."""
+        return {
+            "estimator": self.estimator,
+            "estimator_options": _to_plain(self.estimator_options),
+            "cases": int(self.cases),
+            "dispersions": self.dispersions,
+            "seed": int(self.seed),
+            "chunk_size": int(self.chunk_size),
+            "noise": bool(self.noise),
+            "gamma0": self.entry_flight_path_angle,
+            "save_dataset": bool(self.save_dataset),
+            "mission": _to_plain(self.mission),
+            "vehicle": _to_plain(self.vehicle),
+            "guidance": _to_plain(self.guidance),
+            "rhoguide_version": _version(),
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """One fixed chunk of a campaign: cases ``start .. stop-1``. Picklable."""
+
+    config: CampaignConfig
+    chunk: int
+    start: int
+    stop: int
+
+    @property
+    def n_cases(self) -> int:
+        return self.stop - self.start
+
+    @property
+    def case_indices(self) -> range:
+        return range(self.start, self.stop)
+
+    def params(self) -> list[CaseParams]:
+        return draw_many(self.config.spec, self.config.seed, self.case_indices)
+
+
+def chunk_tasks(config: CampaignConfig, skip: set[int] | frozenset[int] = frozenset()
+                ) -> list[ChunkTask]:
+    """The campaign's chunks, minus those in ``skip``."""
+    out = []
+    for c in range(config.n_chunks):
+        if c in skip:
+            continue
+        start = c * config.chunk_size
+        out.append(ChunkTask(config, c, start, min(start + config.chunk_size, config.cases)))
+    return out
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """Where a campaign's results are, plus the merged data and its summary."""
+
+    out_dir: Path
+    config_path: Path
+    cases_path: Path
+    summary_path: Path
+    dataset: xr.Dataset
+    summary: dict[str, Any]
+    chunks_run: int
+    chunks_skipped: int
+
+
+def params_dataset(params: Sequence[CaseParams]) -> xr.Dataset:
+    """The drawn dispersion parameters of some cases, dim ``case``."""
+    data = {
+        "case_index": ("case", np.array([p.case_index for p in params], dtype=np.int64)),
+        "dust": ("case", np.array([p.dust for p in params], dtype=float)),
+        "wave_offset": ("case", np.array([p.wave_offset for p in params], dtype=float)),
+        "atmosphere_seed": ("case", np.array([p.atmosphere_seed for p in params], np.int64)),
+        "rpscale": ("case", np.array([p.rpscale for p in params], dtype=float)),
+        "profile_index": ("case", np.array([p.profile_index for p in params], np.int64)),
+        "noise_seed": ("case", np.array([p.noise_seed for p in params], dtype=np.int64)),
+    }
+    return xr.Dataset(data)
+
+
+def _status_attrs() -> dict[str, Any]:
+    from rhoguide.simulation import Status
+
+    members = sorted(Status, key=int)
+    return {
+        "flag_values": np.array([int(m) for m in members], dtype=np.int8),
+        "flag_meanings": " ".join(m.name.lower() for m in members),
+    }
+
+
+def result_to_dataset(params: Sequence[CaseParams], result: Any,
+                      tables: Sequence[Any] | None = None, record: bool = False,
+                      status_attrs: Mapping[str, Any] | None = None) -> xr.Dataset:
+    """Per-case Dataset (campaign results schema of docs/architecture.md) from a
+    ``SimulationResult`` of the cases ``params`` (same order)."""
+    ds = params_dataset(params)
+    ds["status"] = ("case", np.asarray(result.status).astype(np.int8))
+    ds["status"].attrs.update(status_attrs if status_attrs is not None else _status_attrs())
+    scalars = {
+        "range_to_go_m": ("range_to_go", float, "m", "signed, + undershoot"),
+        "crossrange_m": ("crossrange", float, "m", "+ right of the target's great circle"),
+        "miss_m": ("miss", float, "m", "terminal miss distance"),
+        "final_altitude_m": ("final_altitude", float, "m", "altitude at termination"),
+        "final_speed_mps": ("final_speed", float, "m/s", "Mars-relative speed at termination"),
+        "peak_load_g": ("peak_load_g", float, "g_Earth", "peak sensed aerodynamic load"),
+        "guidance_calls": ("guidance_calls", np.int32, "1", "FNPEG calls"),
+        "reversals": ("reversals", np.int32, "1", "bank reversals"),
+        "time_of_flight_s": ("time_of_flight", float, "s", "time of flight"),
+    }
+    for name, (attr, dtype, units, desc) in scalars.items():
+        ds[name] = ("case", np.asarray(getattr(result, attr)).astype(dtype))
+        ds[name].attrs.update(units=units, long_name=desc)
+    if record:
+        from rhoguide.constants import R_MARS
+        from rhoguide.sensors import FEATURES
+
+        length = np.asarray(result.length).astype(np.int32)
+        steps = np.arange(np.asarray(result.features).shape[1])
+        valid = steps[None, :] < length[:, None]
+        for name in ("features", "features_measured"):
+            x = getattr(result, name, None)
+            if x is None or (name == "features_measured" and x is result.features):
+                continue
+            x = np.array(x, dtype=float)
+            x[~valid] = np.nan
+            ds[name] = (("case", "step", "feature"), x)
+        ds = ds.assign_coords(step=steps, feature=list(FEATURES))
+        ds["length"] = ("case", length)
+        ds["guidance_start"] = ("case", np.asarray(result.guidance_start).astype(np.int32))
+        if tables is not None:
+            ds["truth_density"] = (("case", "target_altitude"),
+                                   np.stack([np.asarray(t.state(TARGET_ALTITUDES).density)
+                                             for t in tables]))
+            ds = ds.assign_coords(target_altitude=TARGET_ALTITUDES)
+            ds["truth_density"].attrs.update(units="kg m-3")
+            ds["target_altitude"].attrs.update(units="m")
+        r = np.where(valid, np.asarray(result.features)[..., 0], np.nan)
+        with np.errstate(invalid="ignore"):
+            lowest = np.nanmin(np.where(valid, r, np.inf), axis=1) - R_MARS
+        ds["min_altitude_m"] = ("case", np.fmin(lowest, ds["final_altitude_m"].values))
+        ds["min_altitude_m"].attrs.update(units="m", long_name="lowest altitude flown")
+    return ds
+
+
+def _site(mission: Any) -> tuple[float, float]:
+    """Latitude, longitude [rad] at which the truth atmosphere is realised (entry point)."""
+    return float(mission.entry_latitude), float(mission.entry_longitude)
+
+
+def run_chunk(task: ChunkTask) -> xr.Dataset:
+    """Fly one chunk: draw, realise the truth atmospheres, simulate, tabulate."""
+    from rhoguide.estimators import make_estimator
+    from rhoguide.sensors import NoiseModel
+    from rhoguide.simulation import SimulationSettings, simulate
+
+    cfg = task.config
+    spec = cfg.spec
+    params = task.params()
+    lat, lon = _site(cfg.mission)
+    tables = [truth_table(p, spec, lat, lon) for p in params]
+    estimator = make_estimator(cfg.estimator, **dict(cfg.estimator_options))
+    result = simulate(
+        cfg.mission, cfg.vehicle, cfg.guidance,
+        truth=tables,
+        estimator=estimator,
+        noise=NoiseModel() if cfg.noise else None,
+        noise_seeds=[p.noise_seed for p in params],
+        settings=SimulationSettings(),
+        record=cfg.save_dataset,
+    )
+    ds = result_to_dataset(params, result, tables, record=cfg.save_dataset)
+    return _with_attrs(ds, cfg)
+
+
+def _with_attrs(ds: xr.Dataset, cfg: CampaignConfig) -> xr.Dataset:
+    ds.attrs.update(config=cfg.to_json(), estimator=cfg.estimator,
+                    rhoguide_version=_version())
+    return ds
+
+
+def run_campaign(
+    config: CampaignConfig,
+    out_dir: str | Path,
+    workers: int | None = None,
+    backend: Backend = "local",
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    *,
+    chunk_fn: Callable[[ChunkTask], xr.Dataset] = run_chunk,
+    summarize: Callable[[xr.Dataset], Mapping[str, Any]] | None = None,
+) -> CampaignResult:
+    """Run (or resume) a campaign into ``out_dir``.
+
+    Args:
+        config: the campaign.
+        out_dir: campaign directory (see ``rhoguide.campaign.storage``).
+        workers: worker processes (default ``os.cpu_count()``).
+        backend: ``local`` (process pool), ``dask`` or ``serial``.
+        scheduler: Dask scheduler address (``backend="dask"``); default: a LocalCluster.
+        resume: continue the campaign in ``out_dir``: the stored config must match, finished
+            chunks are skipped.
+        progress: rich progress bar on stderr.
+        chunk_fn: the module-level function that flies a chunk (tests substitute a fake).
+        summarize: ``ds -> dict`` (default ``rhoguide.evaluation.summarize(ds).to_dict()``).
+    """
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    resolved = config.to_dict()
+    spec = config.spec
+    if spec.kind == "gram":
+        n = gram_profile_count(spec)
+        if config.cases > n:
+            raise ConfigError(
+                f"--cases {config.cases} exceeds the {n} profiles in {spec.gram_path}; "
+                "gram:PATH flies each profile once (profiles are not reused)"
+            )
+    done = storage.check_out_dir(out, resolved, resume)
+    tasks = chunk_tasks(config, skip=done)
+
+    def on_result(task: ChunkTask, ds: xr.Dataset) -> None:
+        got = np.asarray(ds["case_index"].values)
+        if not np.array_equal(got, np.arange(task.start, task.stop)):
+            raise RuntimeError(f"chunk {task.chunk} returned cases {got.tolist()[:5]}..., "
+                               f"expected {task.start}..{task.stop - 1}")
+        storage.write_shard(out, task.chunk, ds)
+
+    done_cases = sum(min(config.chunk_size, config.cases - c * config.chunk_size)
+                     for c in done if c < config.n_chunks)
+    execute(tasks, chunk_fn, on_result, backend=backend, workers=workers, scheduler=scheduler,
+            progress=progress, total_cases=config.cases, done_cases=done_cases,
+            resume_hint=f"rerun the same command with --resume (--out {out})")
+    wall = time.perf_counter() - t0
+    cases_path = storage.merge(out, summarize=summarize,
+                               extra={"wall_s": round(wall, 3), "estimator": config.estimator,
+                                      "chunks_run": len(tasks), "chunks_skipped": len(done)},
+                               expected_cases=config.cases)
+    with xr.open_dataset(cases_path, engine=storage.ENGINE) as f:
+        ds = f.load()
+    summary = json.loads((out / storage.SUMMARY_FILE).read_text())
+    return CampaignResult(out, out / storage.CONFIG_FILE, cases_path, out / storage.SUMMARY_FILE,
+                          ds, summary, len(tasks), len(done))
