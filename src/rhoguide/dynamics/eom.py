@@ -1,0 +1,243 @@
+"""Mars-fixed Cartesian equations of motion (paper eqs. 7-9, with DESIGN s.1 corrections).
+
+    r' = V
+    V' = -mu r / |r|^3 + L + D - 2 Omega x V - Omega x (Omega x r)
+
+with drag D = rho V^2 / (2 beta) antiparallel to V and lift L = (L/D) D normal to V, rotated by
+the bank angle sigma about V: sigma > 0 tilts lift toward r x V (left of the velocity).
+
+The hot loops are numba kernels over batches of cases, each case interpolating its own
+truth-density table (natural log of density on a uniform altitude grid, linear in log).
+Integrator: classical RK4 with fixed step; the bank angle is held constant between guidance
+calls (zero-order hold), so each 1 s guidance interval is integrated exactly by RK4 steps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from rhoguide.constants import G0_MARS, MU_MARS, OMEGA_MARS, R_MARS
+
+#: Status codes written by ``propagate`` (mirrored by ``rhoguide.simulation.Status``).
+RUNNING = -1
+LANDED = 0
+SKIP_OUT = 1
+CRASHED = 2
+TIMEOUT = 3
+GUIDANCE_FAILURE = 4
+NUMERICAL_FAILURE = 5
+
+
+@njit(cache=True)
+def interp_log(row, h0, dh, h):
+    """Linear interpolation of a log-density table; linear extrapolation off the ends."""
+    m = row.shape[0]
+    u = (h - h0) / dh
+    if u <= 0.0:
+        i = 0
+    elif u >= m - 1:
+        i = m - 2
+    else:
+        i = int(u)
+    f = u - i
+    return row[i] + f * (row[i + 1] - row[i])
+
+
+@njit(cache=True)
+def _derivative(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, out, aero):
+    px, py, pz, vx, vy, vz = x[0], x[1], x[2], x[3], x[4], x[5]
+    rn = math.sqrt(px * px + py * py + pz * pz)
+    vn = math.sqrt(vx * vx + vy * vy + vz * vz)
+    rho = math.exp(interp_log(row, h0, dh, rn - rp))
+    d = rho * vn * vn * inv2beta
+    lift = ld * d
+    # angular momentum direction r x V and the in-plane "up" normal V x (r x V)
+    hx = py * vz - pz * vy
+    hy = pz * vx - px * vz
+    hz = px * vy - py * vx
+    hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+    ux = vy * hz - vz * hy
+    uy = vz * hx - vx * hz
+    uz = vx * hy - vy * hx
+    cs = math.cos(sigma) / (vn * hn)
+    sn = math.sin(sigma) / hn
+    aero[0] = lift * (cs * ux + sn * hx) - d * vx / vn
+    aero[1] = lift * (cs * uy + sn * hy) - d * vy / vn
+    aero[2] = lift * (cs * uz + sn * hz) - d * vz / vn
+    g = -mu / (rn * rn * rn)
+    w2 = omega * omega
+    out[0] = vx
+    out[1] = vy
+    out[2] = vz
+    out[3] = g * px + aero[0] + 2.0 * omega * vy + w2 * px
+    out[4] = g * py + aero[1] - 2.0 * omega * vx + w2 * py
+    out[5] = g * pz + aero[2]
+
+
+@njit(cache=True)
+def _rk4(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, dt, xn, k1, k2, k3, k4, tmp, aero):
+    _derivative(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, k1, aero)
+    for j in range(6):
+        tmp[j] = x[j] + 0.5 * dt * k1[j]
+    _derivative(tmp, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, k2, aero)
+    for j in range(6):
+        tmp[j] = x[j] + 0.5 * dt * k2[j]
+    _derivative(tmp, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, k3, aero)
+    for j in range(6):
+        tmp[j] = x[j] + dt * k3[j]
+    _derivative(tmp, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, k4, aero)
+    for j in range(6):
+        xn[j] = x[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
+@njit(cache=True)
+def _energy(x, rp, vscale2):
+    rn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+    v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+    return rp / rn - 0.5 * v2 / vscale2
+
+
+@njit(cache=True)
+def _aero_magnitude(x, row, h0, dh, inv2beta, ld, rp):
+    rn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+    v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+    d = math.exp(interp_log(row, h0, dh, rn - rp)) * v2 * inv2beta
+    return d * math.sqrt(1.0 + ld * ld)
+
+
+@njit(cache=True)
+def propagate_kernel(
+    x, sigma, status, logtab, h0, dh, inv2beta, ld, dt, nsub, e_final, h_floor, h_ceiling,
+    peak_load, t, t_final, t_max, mu, rp, omega, vscale2,
+):
+    """Advance every running case (status == RUNNING) by ``nsub`` RK4 steps of ``dt``.
+
+    Terminates a case when its energy reaches ``e_final`` (the crossing is located within the
+    step by two secant refinements of the step length), below ``h_floor`` (crash), above
+    ``h_ceiling`` climbing (skip-out) or past ``t_max``. Updates x, status, peak_load, t_final.
+    """
+    n = x.shape[0]
+    xn = np.empty(6)
+    k1 = np.empty(6)
+    k2 = np.empty(6)
+    k3 = np.empty(6)
+    k4 = np.empty(6)
+    tmp = np.empty(6)
+    aero = np.empty(6)
+    xc = np.empty(6)
+    for i in range(n):
+        if status[i] != RUNNING:
+            continue
+        row = logtab[i]
+        for j in range(6):
+            xc[j] = x[i, j]
+        tc = t
+        for _ in range(nsub):
+            e0 = _energy(xc, rp, vscale2)
+            _rk4(xc, sigma[i], row, h0, dh, inv2beta, ld, mu, rp, omega, dt,
+                 xn, k1, k2, k3, k4, tmp, aero)
+            e1 = _energy(xn, rp, vscale2)
+            if not (e1 == e1):
+                status[i] = NUMERICAL_FAILURE
+                break
+            if e1 >= e_final:
+                # locate the crossing: secant on the step length
+                lo, elo, hi, ehi = 0.0, e0, dt, e1
+                frac = dt
+                for _it in range(3):
+                    frac = lo + (hi - lo) * (e_final - elo) / (ehi - elo)
+                    _rk4(xc, sigma[i], row, h0, dh, inv2beta, ld, mu, rp, omega, frac,
+                         xn, k1, k2, k3, k4, tmp, aero)
+                    ef = _energy(xn, rp, vscale2)
+                    if ef >= e_final:
+                        hi, ehi = frac, ef
+                    else:
+                        lo, elo = frac, ef
+                for j in range(6):
+                    xc[j] = xn[j]
+                tc += frac
+                status[i] = LANDED
+                break
+            for j in range(6):
+                xc[j] = xn[j]
+            tc += dt
+            load = _aero_magnitude(xc, row, h0, dh, inv2beta, ld, rp)
+            if load > peak_load[i]:
+                peak_load[i] = load
+            rn = math.sqrt(xc[0] * xc[0] + xc[1] * xc[1] + xc[2] * xc[2])
+            hgt = rn - rp
+            if hgt < h_floor:
+                status[i] = CRASHED
+                break
+            if hgt > h_ceiling and (xc[0] * xc[3] + xc[1] * xc[4] + xc[2] * xc[5]) > 0.0:
+                status[i] = SKIP_OUT
+                break
+            if tc >= t_max:
+                status[i] = TIMEOUT
+                break
+        for j in range(6):
+            x[i, j] = xc[j]
+        t_final[i] = tc
+
+
+def propagate(
+    x: np.ndarray, sigma: np.ndarray, status: np.ndarray, logtab: np.ndarray,
+    h0: float, dh: float, beta: float, lift_to_drag: float, dt: float, nsub: int,
+    e_final: float, h_floor: float, h_ceiling: float, peak_load: np.ndarray, t: float,
+    t_final: np.ndarray, t_max: float,
+) -> None:
+    """Python front of :func:`propagate_kernel` with Mars constants filled in (in place)."""
+    propagate_kernel(
+        x, sigma, status, logtab, h0, dh, 0.5 / beta, lift_to_drag, dt, nsub, e_final,
+        h_floor, h_ceiling, peak_load, t, t_final, t_max, MU_MARS, R_MARS, OMEGA_MARS,
+        G0_MARS * R_MARS,
+    )
+
+
+def state_derivative(x: np.ndarray, sigma: float, logtab_row: np.ndarray, h0: float, dh: float,
+                     beta: float, lift_to_drag: float) -> tuple[np.ndarray, np.ndarray]:
+    """Time derivative of one Mars-fixed state and its aerodynamic acceleration (for tests)."""
+    out = np.empty(6)
+    aero = np.empty(6)
+    _derivative(np.asarray(x, float), sigma, logtab_row, h0, dh, 0.5 / beta, lift_to_drag,
+                MU_MARS, R_MARS, OMEGA_MARS, out, aero)
+    return out, aero[:3].copy()
+
+
+def rk4_step(x: np.ndarray, sigma: float, logtab_row: np.ndarray, h0: float, dh: float,
+             beta: float, lift_to_drag: float, dt: float, mu: float = MU_MARS,
+             omega: float = OMEGA_MARS) -> np.ndarray:
+    """One RK4 step of one state (tests and reference use)."""
+    bufs = [np.empty(6) for _ in range(7)]
+    _rk4(np.asarray(x, float), sigma, logtab_row, h0, dh, 0.5 / beta, lift_to_drag, mu, R_MARS,
+         omega, dt, *bufs)
+    return bufs[0]
+
+
+def energy(x: np.ndarray) -> np.ndarray:
+    """FNPEG energy-like variable e = 1/r~ - V~^2/2 (Lu 2014) of Mars-fixed states (..., 6)."""
+    x = np.asarray(x, float)
+    r = np.linalg.norm(x[..., :3], axis=-1)
+    v2 = np.sum(x[..., 3:] ** 2, axis=-1)
+    return R_MARS / r - 0.5 * v2 / (G0_MARS * R_MARS)
+
+
+def sensed_acceleration(x: np.ndarray, sigma: np.ndarray, density: np.ndarray, beta: float,
+                        lift_to_drag: float) -> np.ndarray:
+    """Aerodynamic acceleration L + D [m/s^2] in Mars-fixed axes: what the IMU senses.
+
+    Vectorised: x (N,6), sigma (N,), density (N,) -> (N,3).
+    """
+    x = np.atleast_2d(np.asarray(x, float))
+    r, v = x[:, :3], x[:, 3:]
+    vn = np.linalg.norm(v, axis=1, keepdims=True)
+    hvec = np.cross(r, v)
+    hn = np.linalg.norm(hvec, axis=1, keepdims=True)
+    up = np.cross(v, hvec) / (vn * hn)
+    side = hvec / hn
+    d = (np.asarray(density) * vn[:, 0] ** 2 / (2.0 * beta))[:, None]
+    s = np.asarray(sigma)[:, None]
+    return lift_to_drag * d * (np.cos(s) * up + np.sin(s) * side) - d * v / vn

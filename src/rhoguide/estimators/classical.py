@@ -1,0 +1,150 @@
+"""The classical onboard estimators: exponential model, fading-memory filter, and the two
+declared-exception bounds ``oracle`` (whole truth profile) and ``ideal`` (past truth and the
+case's dispersion parameters; conditional expectation below the vehicle)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rhoguide.atmosphere import ExponentialAtmosphere, conditional_density
+from rhoguide.atmosphere.base import ONBOARD_GRID
+from rhoguide.constants import R_MARS
+from rhoguide.errors import check_range
+from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
+from rhoguide.estimators.registry import register
+from rhoguide.frames import spherical_to_cartesian
+
+
+class ExponentialEstimator(Estimator):
+    """The paper's onboard model rho = 2.63e-2 exp(-h / 10.15 km) (paper eq. 17); no update."""
+
+    name = "exponential"
+
+    def __init__(self, rho0: float = 2.63e-2, scale_height: float = 10.15e3) -> None:
+        self.model = ExponentialAtmosphere(rho0=rho0, scale_height=scale_height)
+        self._row = np.log(self.model.density(ONBOARD_GRID.values))
+        self.n = 0
+
+    def reset(self, n: int, context: EstimatorContext) -> None:
+        self.n = n
+        self.context = context
+
+    def update(self, measurements: np.ndarray, active: np.ndarray) -> None:
+        return None
+
+    def density(self) -> OnboardDensity:
+        return OnboardDensity(
+            np.broadcast_to(self._row, (self.n, self._row.size)), np.ones(self.n), np.ones(self.n)
+        )
+
+
+class FadingMemoryEstimator(ExponentialEstimator):
+    """First-order fading-memory filter on the lift and drag ratios (paper eqs. 19-20).
+
+    rho_L = L / L*, rho_D = D / D* with L, D the sensed lift and drag magnitudes and L*, D* those
+    of the exponential model at the measured altitude and speed; filtered as
+    x_n = x_{n-1} + (1 - beta)(rho - x_{n-1}), initial ratios 1, at every 1 Hz measurement
+    once the sensed load reaches ``activation_load`` (the guidance calls), and used to scale
+    the predictor's lift and drag.
+    """
+
+    name = "fading-memory"
+
+    def __init__(self, beta: float = 0.9, activation_load: float = 1.47, **kw: float) -> None:
+        super().__init__(**kw)
+        self.beta = check_range("fading-memory.beta", beta, 0.0, 0.999999)
+        self.activation_load = activation_load
+
+    def reset(self, n: int, context: EstimatorContext) -> None:
+        super().reset(n, context)
+        self.ratio_l = np.ones(n)
+        self.ratio_d = np.ones(n)
+
+    def update(self, measurements: np.ndarray, active: np.ndarray) -> None:
+        m = measurements
+        a = m[:, 6:9]
+        on = active & (np.linalg.norm(a, axis=1) >= self.activation_load)
+        if not on.any():
+            return
+        xc = spherical_to_cartesian(m[on, :6])
+        v = xc[:, 3:]
+        vhat = v / np.linalg.norm(v, axis=1, keepdims=True)
+        ao = a[on]
+        drag = -np.sum(ao * vhat, axis=1)
+        lift = np.linalg.norm(ao + drag[:, None] * vhat, axis=1)
+        veh = self.context.vehicle
+        d_model = self.model.density(m[on, 0] - R_MARS) * m[on, 3] ** 2 / (
+            2.0 * veh.ballistic_coefficient
+        )
+        l_model = veh.lift_to_drag * d_model
+        g = 1.0 - self.beta
+        self.ratio_d[on] += g * (drag / d_model - self.ratio_d[on])
+        self.ratio_l[on] += g * (lift / l_model - self.ratio_l[on])
+
+    def density(self) -> OnboardDensity:
+        od = super().density()
+        return OnboardDensity(od.log_density, self.ratio_l.copy(), self.ratio_d.copy())
+
+
+class OracleEstimator(Estimator):
+    """Perfect knowledge of the whole truth profile, future included: the bound for guidance.
+
+    Declared exception: reads the truth atmosphere through ``EstimatorContext.truth``.
+    """
+
+    name = "oracle"
+    needs_truth = True
+
+    def reset(self, n: int, context: EstimatorContext) -> None:
+        if context.truth is None or len(context.truth) != n:
+            raise ValueError("the oracle estimator needs one truth table per case")
+        self._rows = np.stack([t.log_density(ONBOARD_GRID.values) for t in context.truth])
+        self.n = n
+
+    def update(self, measurements: np.ndarray, active: np.ndarray) -> None:
+        return None
+
+    def density(self) -> OnboardDensity:
+        return OnboardDensity(self._rows, np.ones(self.n), np.ones(self.n))
+
+
+class IdealEstimator(Estimator):
+    """The best causal estimator: the exact truth at and above the vehicle, and below it the
+    conditional expectation of the random perturbation given the profile above (DESIGN s.3-4).
+
+    Declared exception: knows the case's truth table (its mean profile, i.e. the dispersion
+    parameters, and its perturbation) but uses only the part already flown through, via
+    ``rhoguide.atmosphere.conditional_density``. The lowest altitude reached so far is tracked
+    from the measurements.
+    """
+
+    name = "ideal"
+    needs_truth = True
+
+    def reset(self, n: int, context: EstimatorContext) -> None:
+        if context.truth is None or len(context.truth) != n:
+            raise ValueError("the ideal estimator needs one truth table per case")
+        self.truth = list(context.truth)
+        self.n = n
+        self.lowest = np.full(n, np.inf)
+        self._rows = np.empty((n, ONBOARD_GRID.count))
+        self._h_at = np.full(n, np.nan)
+
+    def update(self, measurements: np.ndarray, active: np.ndarray) -> None:
+        h = measurements[:, 0] - R_MARS
+        self.lowest = np.where(active, np.minimum(self.lowest, h), self.lowest)
+
+    def density(self) -> OnboardDensity:
+        grid = ONBOARD_GRID.values
+        for i in range(self.n):
+            hv = self.lowest[i]
+            if hv != self._h_at[i] and np.isfinite(hv):
+                self._rows[i] = np.log(conditional_density(self.truth[i], hv, grid))
+                self._h_at[i] = hv
+        return OnboardDensity(self._rows, np.ones(self.n), np.ones(self.n))
+
+
+register("exponential", ExponentialEstimator)
+register("fading-memory", FadingMemoryEstimator)
+register("oracle", OracleEstimator)
+register("ideal", IdealEstimator)

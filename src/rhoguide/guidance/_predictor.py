@@ -1,0 +1,241 @@
+"""FNPEG predictor and corrector kernels (numba).
+
+The predictor integrates the trajectory with the FNPEG energy-like variable
+e = 1/r~ - V~^2/2 as the independent variable (Lu 2014), fixed RK4 steps of at most
+``de_max`` (DESIGN s.4: 0.005 keeps the predicted range within 10 m of a fine reference), from
+the current energy e0 to the final energy ef, with the bank profile linear in energy
+(paper eq. 13): |sigma(e)| = sigma0 + (e - e0)/(ef - e0) (sigma_f - sigma0).
+
+Two models:
+  * ``predict_planar``: the paper's longitudinal equations (no rotation, eq. 12),
+    state (r~, gamma, s) with ds/dt = -V~ cos(gamma)/r~; z = s(ef) [rad of range].
+  * ``predict_rotating``: the full spherical equations with rotation (paper eq. 10), state
+    (r~, lon, lat, V~, gamma, psi); z = along-track great-circle range to the target at ef.
+    The heading equation uses -L sin(sigma)/cos(gamma): with the paper's Cartesian lift vector
+    a positive bank tilts lift toward r x V, to the left, so heading decreases (DESIGN s.4).
+All quantities non-dimensional: lengths / R, speeds / sqrt(g0 R), accelerations / g0.
+Density comes from an onboard log-density row on a uniform altitude grid (h0, dh) [m].
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from rhoguide.dynamics.eom import interp_log
+
+#: Return value of a prediction that left the atmosphere (skip-out): a huge overshoot.
+SKIP_Z = -1.0
+#: Return value of a prediction that hit the ground before reaching ef: a huge undershoot.
+GROUND_Z = 1.0
+
+
+@njit(cache=True)
+def _planar_rates(e, r, gam, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, out):
+    sig = sig0 + (e - e0) / (ef - e0) * (sigf - sig0)
+    v2 = 2.0 * (1.0 / r - e)
+    if v2 <= 1e-12:
+        return False
+    rho = math.exp(interp_log(row, h0, dh, (r - 1.0) * rp))
+    d = kd * rho * v2 * k_drag
+    lift = kl * ld * rho * v2 * k_drag
+    if d <= 1e-12:
+        return False
+    out[0] = math.sin(gam) / d
+    out[1] = (lift * math.cos(sig) + (v2 - 1.0 / r) * math.cos(gam) / r) / (v2 * d)
+    out[2] = -math.cos(gam) / (r * d)
+    return True
+
+
+@njit(cache=True)
+def predict_planar(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
+                   de_max, h_max):
+    """Predicted range-to-go z [rad] at ef for initial bank magnitude sig0 [rad]."""
+    n = max(2, int(math.ceil((ef - e0) / de_max)))
+    de = (ef - e0) / n
+    r, gam, s = r0, gam0, s0
+    k1 = [0.0, 0.0, 0.0]
+    k2 = [0.0, 0.0, 0.0]
+    k3 = [0.0, 0.0, 0.0]
+    k4 = [0.0, 0.0, 0.0]
+    e = e0
+    rmax = 1.0 + h_max / rp
+    for _ in range(n):
+        ok = _planar_rates(e, r, gam, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
+                           k1)
+        ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k1[0], gam + 0.5 * de * k1[1], sig0,
+                            e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k2)
+        ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k2[0], gam + 0.5 * de * k2[1], sig0,
+                            e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k3)
+        ok &= _planar_rates(e + de, r + de * k3[0], gam + de * k3[1], sig0, e0, ef, sigf, row,
+                            h0, dh, kl, kd, ld, k_drag, rp, k4)
+        if not ok:
+            return SKIP_Z
+        r += de / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        gam += de / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        s += de / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        e += de
+        if r > rmax and gam > 0.0:
+            return SKIP_Z
+        if r < 1.0:
+            return GROUND_Z + s
+    return s
+
+
+@njit(cache=True)
+def _rot_rates(e, y, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w, out):
+    r, lat, v, gam, psi = y[0], y[2], y[3], y[4], y[5]
+    sig = sgn * (sig0 + (e - e0) / (ef - e0) * (sigf - sig0))
+    rho = math.exp(interp_log(row, h0, dh, (r - 1.0) * rp))
+    v2 = v * v
+    d = kd * rho * v2 * k_drag
+    lift = kl * ld * rho * v2 * k_drag
+    cg, sg = math.cos(gam), math.sin(gam)
+    cp, sp = math.cos(lat), math.sin(lat)
+    cs, ss = math.cos(psi), math.sin(psi)
+    rdot = v * sg
+    londot = v * cg * ss / (r * cp)
+    latdot = v * cg * cs / r
+    vdot = -d - sg / (r * r) + w * w * r * cp * (sg * cp - cg * sp * cs)
+    gdot = (lift * math.cos(sig) - cg / (r * r) + v2 * cg / r + 2.0 * w * v * cp * ss
+            + w * w * r * cp * (cg * cp + sg * cs * sp)) / v
+    pdot = (-lift * math.sin(sig) / cg + v2 * cg * ss * sp / (cp * r)
+            - 2.0 * w * v * (sg / cg * cs * cp - sp) + w * w * r * ss * sp * cp / cg) / v
+    edot = -rdot / (r * r) - v * vdot
+    if edot <= 1e-12:
+        return False
+    out[0] = rdot / edot
+    out[1] = londot / edot
+    out[2] = latdot / edot
+    out[3] = vdot / edot
+    out[4] = gdot / edot
+    out[5] = pdot / edot
+    return True
+
+
+@njit(cache=True)
+def predict_rotating(sig0, sgn, y0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w,
+                     lon_t, lat_t, de_max, h_max):
+    """Rotation-aware prediction; y0 = (r~, lon, lat, V~, gamma, psi). Returns the along-track
+    range-to-go [rad] at ef (positive: target still ahead)."""
+    n = max(2, int(math.ceil((ef - e0) / de_max)))
+    de = (ef - e0) / n
+    y = [y0[0], y0[1], y0[2], y0[3], y0[4], y0[5]]
+    t = [0.0] * 6
+    k1 = [0.0] * 6
+    k2 = [0.0] * 6
+    k3 = [0.0] * 6
+    k4 = [0.0] * 6
+    e = e0
+    rmax = 1.0 + h_max / rp
+    for _ in range(n):
+        ok = _rot_rates(e, y, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w, k1)
+        for j in range(6):
+            t[j] = y[j] + 0.5 * de * k1[j]
+        ok &= _rot_rates(e + 0.5 * de, t, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld,
+                         k_drag, rp, w, k2)
+        for j in range(6):
+            t[j] = y[j] + 0.5 * de * k2[j]
+        ok &= _rot_rates(e + 0.5 * de, t, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld,
+                         k_drag, rp, w, k3)
+        for j in range(6):
+            t[j] = y[j] + de * k3[j]
+        ok &= _rot_rates(e + de, t, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld,
+                         k_drag, rp, w, k4)
+        if not ok:
+            return SKIP_Z
+        for j in range(6):
+            y[j] += de / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        e += de
+        if y[0] > rmax and y[4] > 0.0:
+            return SKIP_Z
+        if y[0] < 1.0:
+            return GROUND_Z
+    lon, lat, psi = y[1], y[2], y[5]
+    dlon = lon_t - lon
+    hv = (math.sin(0.5 * (lat_t - lat)) ** 2
+          + math.cos(lat) * math.cos(lat_t) * math.sin(0.5 * dlon) ** 2)
+    ang = 2.0 * math.asin(math.sqrt(min(1.0, max(0.0, hv))))
+    az = math.atan2(math.sin(dlon) * math.cos(lat_t),
+                    math.cos(lat) * math.sin(lat_t) - math.sin(lat) * math.cos(lat_t)
+                    * math.cos(dlon))
+    return ang * math.cos(az - psi)
+
+
+@njit(cache=True)
+def _predict(model, sig0, sgn, y0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w,
+             lon_t, lat_t, de_max, h_max):
+    if model == 0:
+        return predict_planar(sig0, y0[0], y0[4], s0, e0, ef, sigf, row, h0, dh, kl, kd, ld,
+                              k_drag, rp, de_max, h_max)
+    return predict_rotating(sig0, sgn, y0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
+                            w, lon_t, lat_t, de_max, h_max)
+
+
+@njit(cache=True)
+def solve_batch(idx, sig_guess, sgn, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, kd, ld, k_drag,
+                rp, w, lon_t, lat_t, de_max, h_max, model, stop_rule, tol, max_iter, fd_step,
+                out_sig, out_z, out_npred, out_flag):
+    """Newton (finite-difference first derivative), then secant, with step halving, on
+    sigma0 in [0, pi] for each case listed in ``idx``.
+
+    Stopping rule 0: |z| <= tol (z in rad of range: 1e-6 rad = 3.4 m on Mars);
+    rule 1 (paper eq. 16): |z dz/dsigma0| <= tol with z and sigma0 in radians.
+    Saturation: when sigma0 sits on a bound and the Newton step points outside, the bound is
+    accepted at once (flag 2) instead of halving steps that cannot help (DESIGN s.4).
+    flag: 0 converged, 1 iteration limit / no descent, 2 saturated, 3 non-finite prediction.
+    """
+    pi = math.pi
+    for jj in range(idx.shape[0]):
+        i = idx[jj]
+        row = logtab[i]
+        y = y0[i]
+        npred = 0
+        sig = min(pi, max(0.0, sig_guess[i]))
+        z = _predict(model, sig, sgn[i], y, s0[i], e0[i], ef, sigf, row, h0, dh, kl[i], kd[i],
+                     ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max)
+        npred += 1
+        flag = 1
+        if not (z == z):
+            out_sig[i] = sig
+            out_z[i] = z
+            out_npred[i] = npred
+            out_flag[i] = 3
+            continue
+        h = fd_step if sig + fd_step <= pi else -fd_step
+        z2 = _predict(model, sig + h, sgn[i], y, s0[i], e0[i], ef, sigf, row, h0, dh, kl[i],
+                      kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max)
+        npred += 1
+        dz = (z2 - z) / h
+        for _ in range(max_iter):
+            crit = abs(z) if stop_rule == 0 else abs(z * dz)
+            if crit <= tol:
+                flag = 0
+                break
+            if dz == 0.0 or not (dz == dz):
+                break
+            step = -z / dz
+            if (sig <= 0.0 and step < 0.0) or (sig >= pi and step > 0.0):
+                flag = 2
+                break
+            lam = 1.0
+            improved = False
+            for _h in range(10):
+                cand = min(pi, max(0.0, sig + lam * step))
+                zc = _predict(model, cand, sgn[i], y, s0[i], e0[i], ef, sigf, row, h0, dh,
+                              kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max)
+                npred += 1
+                if abs(zc) < abs(z):
+                    improved = True
+                    break
+                lam *= 0.5
+            if not improved:
+                break
+            if cand != sig:
+                dz = (zc - z) / (cand - sig)
+            sig, z = cand, zc
+        out_sig[i] = sig
+        out_z[i] = z
+        out_npred[i] = npred
+        out_flag[i] = flag

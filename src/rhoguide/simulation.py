@@ -1,0 +1,258 @@
+"""Closed-loop, batched, lock-step entry simulation.
+
+All cases of a chunk advance together between 1 Hz guidance calls: truth propagation (numba
+RK4 through each case's truth table), then one measurement row per case for the estimator
+(batched: a neural estimator steps every case in one call), then one batched FNPEG call for
+the cases whose sensed load has reached the activation threshold. Every case carries a status
+code, so one bad case never stops a chunk.
+
+The truth atmosphere is used here and only here (plus the declared-exception estimators,
+which get it through ``EstimatorContext.truth``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from rhoguide.atmosphere.base import AtmosphereTable
+from rhoguide.constants import G_EARTH, R_MARS
+from rhoguide.dynamics import eom
+from rhoguide.dynamics.eom import propagate, sensed_acceleration
+from rhoguide.dynamics.shock import stagnation_pressure
+from rhoguide.errors import ConfigError, check_range
+from rhoguide.estimators.base import Estimator, EstimatorContext
+from rhoguide.frames import cartesian_to_spherical, great_circle
+from rhoguide.guidance.fnpeg import FNPEG, GuidanceConfig
+from rhoguide.mission import Mission
+from rhoguide.sensors import N_FEATURES, NoiseModel
+from rhoguide.vehicle import Vehicle
+
+
+class Status(IntEnum):
+    """Per-case outcome. LANDED: reached the target energy (the paper's end condition)."""
+
+    LANDED = eom.LANDED
+    SKIP_OUT = eom.SKIP_OUT
+    CRASHED = eom.CRASHED
+    TIMEOUT = eom.TIMEOUT
+    GUIDANCE_FAILURE = eom.GUIDANCE_FAILURE
+    NUMERICAL_FAILURE = eom.NUMERICAL_FAILURE
+
+    @classmethod
+    def names(cls) -> dict[int, str]:
+        return {int(s): s.name.lower().replace("_", "-") for s in cls}
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Integration settings.
+
+    dt: truth RK4 step [s]. Measured (tests/test_dynamics.py): RK4 is 4th order here; at
+        0.1 s the final position differs from a 0.0125 s reference by well under 1 m.
+    guidance_period: guidance and measurement period [s] (paper: 1 Hz).
+    max_time: abort a case after this flight time [s].
+    floor: crash altitude [m]; ceiling: skip-out altitude when climbing [m].
+    """
+
+    dt: float = 0.1
+    guidance_period: float = 1.0
+    max_time: float = 600.0
+    floor: float = 0.0
+    ceiling: float = 200e3
+
+    def __post_init__(self) -> None:
+        check_range("simulation.dt", self.dt, 1e-4, 1.0, "s")
+        check_range("simulation.guidance_period", self.guidance_period, self.dt, 10.0, "s")
+        check_range("simulation.max_time", self.max_time, 1.0, 1e5, "s")
+        n = self.guidance_period / self.dt
+        if abs(n - round(n)) > 1e-9:
+            raise ConfigError("simulation.guidance_period must be a multiple of simulation.dt")
+
+
+@dataclass
+class SimulationResult:
+    """Per-case outcomes (SI). range_to_go > 0: undershoot; crossrange > 0: right of track."""
+
+    status: np.ndarray
+    final_state: np.ndarray
+    range_to_go: np.ndarray
+    crossrange: np.ndarray
+    miss: np.ndarray
+    final_altitude: np.ndarray
+    final_speed: np.ndarray
+    peak_load_g: np.ndarray
+    guidance_calls: np.ndarray
+    reversals: np.ndarray
+    time_of_flight: np.ndarray
+    first_sigma0: np.ndarray
+    predictions: np.ndarray
+    # recorded at 1 Hz when record=True (NaN beyond each case's length)
+    time: np.ndarray | None = None
+    features: np.ndarray | None = None
+    features_measured: np.ndarray | None = None
+    nav: np.ndarray | None = None
+    bank: np.ndarray | None = None
+    density_truth: np.ndarray | None = None
+    density_onboard: np.ndarray | None = None
+    length: np.ndarray | None = None
+    guidance_start: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def _row_interp(table: np.ndarray, h0: float, dh: float, h: np.ndarray) -> np.ndarray:
+    """Row-wise linear interpolation of table (N, M) at h (N,), linear extrapolation."""
+    m = table.shape[1]
+    u = (h - h0) / dh
+    i = np.clip(np.floor(u).astype(np.int64), 0, m - 2)
+    f = u - i
+    rows = np.arange(table.shape[0])
+    return table[rows, i] + f * (table[rows, i + 1] - table[rows, i])
+
+
+def measure(x: np.ndarray, bank: np.ndarray, logrho: np.ndarray, logp: np.ndarray,
+            sound: np.ndarray, h0: float, dh: float, vehicle: Vehicle) -> np.ndarray:
+    """The noiseless measurement rows (N, 10) of Mars-fixed states x (N, 6)."""
+    sph = cartesian_to_spherical(x)
+    h = sph[:, 0] - R_MARS
+    rho = np.exp(_row_interp(logrho, h0, dh, h))
+    p = np.exp(_row_interp(logp, h0, dh, h))
+    a = _row_interp(sound, h0, dh, h)
+    acc = sensed_acceleration(x, bank, rho, vehicle.ballistic_coefficient, vehicle.lift_to_drag)
+    p02 = stagnation_pressure(p, sph[:, 3] / a)
+    return np.concatenate([sph, acc, np.log10(p02)[:, None]], axis=1)
+
+
+def target_plane(mission: Mission, lon: np.ndarray, lat: np.ndarray):
+    """Signed range-to-go (+ undershoot), crossrange (+ right of track) and miss [m] of
+    positions relative to the target, in the frame of the entry-to-target great circle."""
+    _, az_back = great_circle(mission.target_longitude, mission.target_latitude,
+                              mission.entry_longitude, mission.entry_latitude)
+    track = az_back + np.pi  # direction of travel at the target
+    s, beta = great_circle(mission.target_longitude, mission.target_latitude, lon, lat)
+    return (-s * np.cos(beta - track) * R_MARS, s * np.sin(beta - track) * R_MARS, s * R_MARS)
+
+
+def simulate(
+    mission: Mission,
+    vehicle: Vehicle,
+    guidance: GuidanceConfig,
+    truth: Sequence[AtmosphereTable],
+    estimator: Estimator,
+    noise: NoiseModel | None = None,
+    noise_seeds: Sequence[int] | None = None,
+    settings: SimulationSettings | None = None,
+    record: bool = False,
+) -> SimulationResult:
+    """Fly ``len(truth)`` guided entries in lock step; case i flies truth[i]."""
+    settings = settings or SimulationSettings()
+    n = len(truth)
+    if n == 0:
+        raise ConfigError("simulate needs at least one truth atmosphere")
+    grid = truth[0].grid
+    if any(t.grid != grid for t in truth):
+        raise ConfigError("all truth tables of a chunk must share one altitude grid")
+    logrho = np.log(np.stack([t.density for t in truth]))
+    logp = np.log(np.stack([t.pressure for t in truth]))
+    sound = np.stack([t.sound_speed for t in truth])
+    h0, dh = grid.start, grid.step
+
+    rngs = None
+    if noise is not None:
+        seeds = noise_seeds if noise_seeds is not None else range(n)
+        rngs = [np.random.default_rng(int(s)) for s in seeds]
+
+    fnpeg = FNPEG(mission, vehicle, guidance)
+    fnpeg.reset(n)
+    estimator.reset(n, EstimatorContext(vehicle, truth if estimator.needs_truth else None))
+
+    x = np.tile(mission.entry_cartesian(), (n, 1))
+    status = np.full(n, eom.RUNNING, dtype=np.int64)
+    peak = np.zeros(n)
+    t_final = np.zeros(n)
+    guiding = np.zeros(n, dtype=bool)
+    guidance_start = np.full(n, -1, dtype=np.int64)
+    length = np.zeros(n, dtype=np.int64)
+    nsub = int(round(settings.guidance_period / settings.dt))
+    steps = int(np.ceil(settings.max_time / settings.guidance_period)) + 1
+    ef = mission.final_energy
+
+    rec = {}
+    if record:
+        for key, width in (("features", N_FEATURES), ("features_measured", N_FEATURES),
+                           ("nav", 6)):
+            rec[key] = np.full((n, steps, width), np.nan)
+        for key in ("bank", "density_truth", "density_onboard"):
+            rec[key] = np.full((n, steps), np.nan)
+
+    t = 0.0
+    for k in range(steps):
+        running = status == eom.RUNNING
+        if not running.any():
+            break
+        ridx = np.flatnonzero(running)
+        meas = np.full((n, N_FEATURES), np.nan)
+        meas[ridx] = measure(x[ridx], fnpeg.bank[ridx], logrho[ridx], logp[ridx], sound[ridx],
+                             h0, dh, vehicle)
+        seen = meas.copy()
+        if rngs is not None:
+            for i in ridx:
+                seen[i] = noise.apply(meas[i], rngs[i])
+        estimator.update(seen, running)
+        load = np.linalg.norm(meas[:, 6:9], axis=1)
+        newly = running & ~guiding & (load >= guidance.activation_load)
+        guidance_start[newly] = k
+        guiding |= newly
+        calls = running & guiding
+        if calls.any():
+            od = estimator.density()
+            fnpeg.command(meas[:, :6], od, calls)
+            bad = calls & fnpeg.failed
+            status[bad] = eom.GUIDANCE_FAILURE
+        if record:
+            rec["features"][ridx, k] = meas[ridx]
+            rec["features_measured"][ridx, k] = seen[ridx]
+            rec["nav"][ridx, k] = meas[ridx, :6]
+            rec["bank"][ridx, k] = fnpeg.bank[ridx]
+            h = meas[ridx, 0] - R_MARS
+            rec["density_truth"][ridx, k] = np.exp(_row_interp(logrho[ridx], h0, dh, h))
+            if calls.any():
+                cidx = np.flatnonzero(calls)
+                g = od.grid
+                rec["density_onboard"][cidx, k] = np.exp(_row_interp(
+                    np.asarray(od.log_density)[cidx], g.start, g.step, meas[cidx, 0] - R_MARS))
+        length[ridx] = k + 1
+        propagate(x, fnpeg.bank, status, logrho, h0, dh, vehicle.ballistic_coefficient,
+                  vehicle.lift_to_drag, settings.dt, nsub, ef, settings.floor, settings.ceiling,
+                  peak, t, t_final, settings.max_time)
+        t += settings.guidance_period
+
+    status[status == eom.RUNNING] = eom.TIMEOUT
+    sph = cartesian_to_spherical(x)
+    rtg, xr, miss = target_plane(mission, sph[:, 1], sph[:, 2])
+    result = SimulationResult(
+        status=status.astype(np.int8),
+        final_state=x,
+        range_to_go=rtg,
+        crossrange=xr,
+        miss=miss,
+        final_altitude=sph[:, 0] - R_MARS,
+        final_speed=sph[:, 3],
+        peak_load_g=peak / G_EARTH,
+        guidance_calls=fnpeg.calls.copy(),
+        reversals=fnpeg.reversals.copy(),
+        time_of_flight=t_final,
+        first_sigma0=fnpeg.first_sigma0.copy(),
+        predictions=fnpeg.predictions.copy(),
+    )
+    if record:
+        used = int(length.max())
+        result.time = np.arange(used) * settings.guidance_period
+        for key, arr in rec.items():
+            setattr(result, key, arr[:, :used].copy())
+        result.length = length
+        result.guidance_start = guidance_start
+    return result
