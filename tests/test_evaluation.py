@@ -37,6 +37,7 @@ from rhoguide.evaluation import (
     relative_change,
     status_names,
     summarize,
+    write_environment,
     write_report,
     write_table_csv,
 )
@@ -156,7 +157,13 @@ def test_to_dict_keys_and_round_trip(hand_case: xr.Dataset) -> None:
     s = summarize(hand_case)
     d = s.to_dict()
     assert set(d) == {
-        "mean_km", "std_km", "p01_km", "p99_km", "within_2km", "cases", "completed",
+        "mean_km",
+        "std_km",
+        "p01_km",
+        "p99_km",
+        "within_2km",
+        "cases",
+        "completed",
         "status_counts",
     }
     assert json.loads(json.dumps(d)) == d
@@ -172,8 +179,9 @@ def test_to_dict_keys_and_round_trip(hand_case: xr.Dataset) -> None:
     ],
 )
 def test_status_attribute_forms(attrs: dict) -> None:
-    ds = make_results(np.array([100.0, 200.0, 9e5]), np.zeros(3), np.array([0, 0, 3]),
-                      status_attrs=attrs)
+    ds = make_results(
+        np.array([100.0, 200.0, 9e5]), np.zeros(3), np.array([0, 0, 3]), status_attrs=attrs
+    )
     assert status_names(ds["status"]) == {0: "landed", 3: "skipped"}
     s = summarize(ds)
     assert s.completed == 2
@@ -291,8 +299,9 @@ def test_density_profile_figure(tmp_path: Path) -> None:
     h = np.linspace(0.0, 120e3, 241)
     rho = 2e-2 * np.exp(-h / 10.5e3) * (1 + 0.1 * rng.standard_normal((20, h.size)))
     assert_png(plot_density_profiles(h, rho, tmp_path / "profiles.png"))
-    assert_png(plot_density_profiles(h, rho, tmp_path / "p2.png", mean=rho.mean(0),
-                                     exponential=False))
+    assert_png(
+        plot_density_profiles(h, rho, tmp_path / "p2.png", mean=rho.mean(0), exponential=False)
+    )
 
 
 def test_loss_and_curriculum_figures(tmp_path: Path) -> None:
@@ -312,9 +321,16 @@ def test_density_error_figure(tmp_path: Path) -> None:
     err[0, 0] = np.nan  # NaN cells are masked, not fatal
     alt = 125e3 - 400.0 * np.arange(320)[None, :] * np.ones((60, 1))
     alt[:, 300:] = np.nan
-    path = plot_density_error(err, steps, h, tmp_path / "err.png", trajectories_alt_m=alt,
-                              guidance_start_step=80, slices=(0, 50, 100, 200),
-                              irreducible_pct=0.5 * err)
+    path = plot_density_error(
+        err,
+        steps,
+        h,
+        tmp_path / "err.png",
+        trajectories_alt_m=alt,
+        guidance_start_step=80,
+        slices=(0, 50, 100, 200),
+        irreducible_pct=0.5 * err,
+    )
     assert_png(path)
     assert_png(plot_density_error(err, steps, h, tmp_path / "err2.png"))
     with pytest.raises(ValueError, match="steps, altitudes"):
@@ -372,3 +388,5 @@ def test_report_links_figures_and_records_environment(tmp_path: Path, campaign) 
     for key in ("python", "numpy", "torch", "numba", "platform", "device"):
         assert key in env
         assert f'"{key}"' in text
+    saved = json.loads(write_environment(tmp_path / "env" / "environment.json").read_text())
+    assert saved["numpy"] == np.__version__

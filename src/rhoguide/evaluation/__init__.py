@@ -23,7 +23,12 @@ from rhoguide.evaluation.paper import (
     method_label,
     paper_table,
 )
-from rhoguide.evaluation.report import ReportSection, environment_info, write_report
+from rhoguide.evaluation.report import (
+    ReportSection,
+    environment_info,
+    write_environment,
+    write_report,
+)
 from rhoguide.evaluation.stats import (
     Summary,
     curriculum_converged,
@@ -64,6 +69,7 @@ __all__ = [
     "status_names",
     "summarize",
     "summarize_all",
+    "write_environment",
     "write_report",
     "write_table_csv",
 ]

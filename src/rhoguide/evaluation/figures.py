@@ -246,8 +246,9 @@ def plot_density_error(
     steps = np.asarray(step_index, dtype=float).ravel()
     h_km = np.asarray(altitude_m, dtype=float).ravel() / KM
     if err.shape != (steps.size, h_km.size):
-        raise ValueError(f"error_pct must be (steps, altitudes) = {(steps.size, h_km.size)}, "
-                         f"got {err.shape}")
+        raise ValueError(
+            f"error_pct must be (steps, altitudes) = {(steps.size, h_km.size)}, got {err.shape}"
+        )
     irr = None if irreducible_pct is None else np.asarray(irreducible_pct, dtype=float)
     if irr is not None and irr.shape != err.shape:
         raise ValueError(f"irreducible_pct must have shape {err.shape}, got {irr.shape}")
@@ -258,17 +259,33 @@ def plot_density_error(
     if finite.size and finite.max() > finite.min():
         lo, hi = float(finite.min()), float(finite.max())
         levels = np.geomspace(lo, hi, 16)
-        cs = ax.contourf(steps, h_km, np.ma.masked_less_equal(masked, 0.0), levels=levels,
-                         norm=LogNorm(vmin=lo, vmax=hi), cmap="viridis", extend="both")
+        cs = ax.contourf(
+            steps,
+            h_km,
+            np.ma.masked_less_equal(masked, 0.0),
+            levels=levels,
+            norm=LogNorm(vmin=lo, vmax=hi),
+            cmap="viridis",
+            extend="both",
+        )
+        nice = [m * 10.0**e for e in range(-3, 4) for m in (1.0, 2.0, 5.0)]
+        ticks = [v for v in nice if lo <= v <= hi] or [lo, hi]
+        fig.colorbar(cs, ax=ax, label="mean density error (%)", ticks=ticks, format="%.3g")
     else:
         cs = ax.contourf(steps, h_km, masked, cmap="viridis")
-    fig.colorbar(cs, ax=ax, label="mean density error (%)")
+        fig.colorbar(cs, ax=ax, label="mean density error (%)")
     if trajectories_alt_m is not None:
         traj = np.atleast_2d(np.asarray(trajectories_alt_m, dtype=float))[:max_trajectories]
         t = np.arange(traj.shape[1])
         for k, alt in enumerate(traj):
-            ax.plot(t, alt / KM, color="red", lw=0.6, alpha=0.7,
-                    label="trajectories" if k == 0 else None)
+            ax.plot(
+                t,
+                alt / KM,
+                color="red",
+                lw=0.6,
+                alpha=0.7,
+                label="trajectories" if k == 0 else None,
+            )
     if guidance_start_step is not None:
         ax.axvline(float(guidance_start_step), color="white", lw=1.5, label="guidance start")
     ax.set_xlim(steps.min(), steps.max())
@@ -288,8 +305,14 @@ def plot_density_error(
         color = f"C{i % 10}"
         ax_s.plot(err[r], h_km, color=color, lw=1.5, label=f"step {steps[r]:g}")
         if irr is not None:
-            ax_s.plot(irr[r], h_km, color=color, lw=1.2, ls="--",
-                      label="ideal predictor" if i == 0 else None)
+            ax_s.plot(
+                irr[r],
+                h_km,
+                color=color,
+                lw=1.2,
+                ls="--",
+                label="ideal predictor" if i == 0 else None,
+            )
     pos = np.concatenate([err[rows].ravel(), irr[rows].ravel() if irr is not None else []])
     pos = pos[np.isfinite(pos)]
     if pos.size and pos.min() > 0:
@@ -341,8 +364,14 @@ def plot_curriculum(
         for i, (k, v) in enumerate(sorted(data.items())):
             v = v[np.isfinite(v)]
             if v.size:
-                ax_h.hist(v, bins=edges, histtype="step", lw=1.5, color=f"C{i % 10}",
-                          label=f"iteration {k}")
+                ax_h.hist(
+                    v,
+                    bins=edges,
+                    histtype="step",
+                    lw=1.5,
+                    color=f"C{i % 10}",
+                    label=f"iteration {k}",
+                )
         ax_h.set_xlabel("signed range-to-go (km), + undershoot")
         ax_h.set_ylabel("cases")
         ax_h.grid(True, alpha=0.3)
@@ -381,9 +410,13 @@ def plot_flight(traj: xr.Dataset, out_dir: PathArg, *, prefix: str = "flight") -
     ax.plot(lon, lat, color="tab:blue", label="ground track")
     ax.plot(lon[:1], lat[:1], "o", color="tab:blue", label="entry interface")
     if "target_longitude_rad" in traj.attrs and "target_latitude_rad" in traj.attrs:
-        ax.plot([math.degrees(float(traj.attrs["target_longitude_rad"]))],
-                [math.degrees(float(traj.attrs["target_latitude_rad"]))],
-                "r*", ms=14, label="target")
+        ax.plot(
+            [math.degrees(float(traj.attrs["target_longitude_rad"]))],
+            [math.degrees(float(traj.attrs["target_latitude_rad"]))],
+            "r*",
+            ms=14,
+            label="target",
+        )
     ax.set_xlabel("longitude (deg)")
     ax.set_ylabel("latitude (deg)")
     ax.grid(True, alpha=0.3)
@@ -401,8 +434,7 @@ def plot_flight(traj: xr.Dataset, out_dir: PathArg, *, prefix: str = "flight") -
     paths.append(_save(fig, out / f"{prefix}_bank.png"))
 
     fig, (ax,) = _figure()
-    ax.plot(np.asarray(traj["density_truth"].values, dtype=float), h_km, color="k",
-            label="truth")
+    ax.plot(np.asarray(traj["density_truth"].values, dtype=float), h_km, color="k", label="truth")
     onboard = np.asarray(traj["density_onboard"].values, dtype=float)
     if np.isfinite(onboard).any():
         ax.plot(onboard, h_km, "--", color="tab:orange", label="onboard estimate")

@@ -100,3 +100,11 @@ def write_report(
     path = out / filename
     path.write_text("\n".join(lines), encoding="utf-8")
     return path
+
+
+def write_environment(path: str | PathLike[str]) -> Path:
+    """Write :func:`environment_info` as JSON to ``path`` (e.g. next to a result) and return it."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(environment_info(), indent=2, default=str) + "\n", encoding="utf-8")
+    return out
