@@ -1,0 +1,153 @@
+"""``LSTMEstimator``: the trained density LSTM behind the streaming estimator interface."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from rhoguide.atmosphere.base import ONBOARD_GRID, AltitudeGrid
+from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
+from rhoguide.learning.dataset import TARGET_ALTITUDES_M
+
+#: The shipped pretrained model (trained with the ``quick`` preset); shipped by a later step.
+DEFAULT_CHECKPOINT: Path = Path(__file__).resolve().parents[1] / "data" / "lstm_quick.pt"
+
+_LN10 = float(np.log(10.0))
+
+
+def eta_to_log_density_operator(
+    grid: AltitudeGrid = ONBOARD_GRID, altitudes: np.ndarray = TARGET_ALTITUDES_M
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Precomputed linear maps from eta on ``altitudes`` to ln(rho) on ``grid``.
+
+    Returns ``(M, low, slope_top, high)``: for grid points with ``h <= altitudes[-1]``
+    (``low`` mask), eta(h) = eta @ M.T (linear interpolation in eta; linear extrapolation in eta
+    below ``altitudes[0]`` from the two lowest points); above, ln rho continues log-linearly
+    with the local scale height of the top two points: ln rho(h) = L_top + s (L_top - L_below),
+    ``s = slope_top`` = (h - h_top) / (h_top - h_below).
+    """
+    g = grid.values
+    low = g <= altitudes[-1]
+    gl = g[low]
+    j = np.clip(np.searchsorted(altitudes, gl, side="right") - 1, 0, altitudes.size - 2)
+    w = (gl - altitudes[j]) / (altitudes[j + 1] - altitudes[j])
+    m = np.zeros((gl.size, altitudes.size))
+    rows = np.arange(gl.size)
+    m[rows, j] = 1.0 - w
+    m[rows, j + 1] += w
+    slope_top = (g[~low] - altitudes[-1]) / (altitudes[-1] - altitudes[-2])
+    return m, low, slope_top, ~low
+
+
+def eta_to_log_density(eta: np.ndarray, grid: AltitudeGrid = ONBOARD_GRID) -> np.ndarray:
+    """eta (N, 39) on ``TARGET_ALTITUDES_M`` -> natural log density (N, grid.count)."""
+    m, low, slope_top, high = eta_to_log_density_operator(grid)
+    return _apply(np.asarray(eta, np.float64), m, low, slope_top, high)
+
+
+def _apply(
+    eta: np.ndarray, m: np.ndarray, low: np.ndarray, slope_top: np.ndarray, high: np.ndarray
+) -> np.ndarray:
+    n = eta.shape[0]
+    out = np.empty((n, low.size))
+    e = np.maximum(eta @ m.T, 0.0)  # eta >= 0 <=> rho <= 1 kg/m^3 (guards the extrapolation)
+    out[:, low] = -(e * e) * _LN10
+    top = -(eta[:, -1] ** 2) * _LN10
+    below = -(eta[:, -2] ** 2) * _LN10
+    out[:, high] = top[:, None] + slope_top[None, :] * (top - below)[:, None]
+    return out
+
+
+class LSTMEstimator(Estimator):
+    """Density from a trained ``DensityLSTM``, carried forward one step per ``update``.
+
+    Args:
+        checkpoint: path of a checkpoint written by ``save_checkpoint`` (default
+            ``DEFAULT_CHECKPOINT``, the shipped quick-preset model).
+        model: a ``DensityLSTM`` to use instead of a checkpoint.
+        backend: ``"numpy"`` (default, fastest at every N measured) or ``"torch"``.
+        dtype: NumPy stepper precision (float64 default).
+    """
+
+    name: ClassVar[str] = "lstm"
+    needs_truth: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        checkpoint: str | os.PathLike[str] | None = None,
+        *,
+        model: Any = None,
+        backend: str = "numpy",
+        dtype: Any = np.float64,
+    ) -> None:
+        from rhoguide.learning.inference import NumpyLSTMStepper, TorchLSTMStepper
+
+        if model is None:
+            path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+            if not path.exists():
+                hint = (" (the pretrained model is not shipped yet: train one with "
+                        "`rhoguide train --preset quick` and pass its best.pt)"
+                        if checkpoint is None else "")
+                raise FileNotFoundError(f"LSTM checkpoint not found: {path}{hint}")
+            from rhoguide.learning.model import load_checkpoint
+
+            model, self.meta = load_checkpoint(path)
+            self.checkpoint: Path | None = path
+        else:
+            self.meta = {}
+            self.checkpoint = None
+        model.eval()
+        if backend == "numpy":
+            self.stepper: Any = NumpyLSTMStepper(model, dtype=dtype)
+        elif backend == "torch":
+            self.stepper = TorchLSTMStepper(model)
+        else:
+            raise ValueError(f"backend must be 'numpy' or 'torch', got {backend!r}")
+        self._op = eta_to_log_density_operator(ONBOARD_GRID)
+        self.n = 0
+
+    def reset(self, n: int, context: EstimatorContext | None = None) -> None:
+        self.n = int(n)
+        self.stepper.reset(self.n)
+
+    def update(self, measurements: np.ndarray, active: np.ndarray) -> None:
+        x = np.asarray(measurements, dtype=np.float64)
+        if x.shape != (self.n, 10):
+            raise ValueError(f"measurements must be ({self.n}, 10), got {x.shape}")
+        self.stepper.step(x, np.asarray(active, dtype=bool))
+
+    @property
+    def eta(self) -> np.ndarray:
+        """Current pseudodensity prediction (N, 39) on ``TARGET_ALTITUDES_M``."""
+        return self.stepper.eta
+
+    def density(self) -> OnboardDensity:
+        log_rho = _apply(self.stepper.eta, *self._op)
+        ones = np.ones(self.n)
+        return OnboardDensity(log_density=log_rho, lift_scale=ones, drag_scale=ones.copy(),
+                              grid=ONBOARD_GRID)
+
+
+def _register() -> None:
+    """Register with ``rhoguide.estimators`` when that package offers a registry."""
+    try:
+        import rhoguide.estimators as est
+    except ImportError:
+        return
+    for fn_name in ("register_estimator", "register"):
+        fn = getattr(est, fn_name, None)
+        if callable(fn):
+            try:
+                fn(LSTMEstimator)
+            except TypeError:
+                fn("lstm", LSTMEstimator)
+            return
+    registry = getattr(est, "ESTIMATORS", None) or getattr(est, "REGISTRY", None)
+    if isinstance(registry, dict):
+        registry["lstm"] = LSTMEstimator
+
+
+_register()

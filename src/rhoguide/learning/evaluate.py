@@ -1,0 +1,222 @@
+"""Density-prediction accuracy of a trained LSTM on a data set (paper s. IV.C, Fig. 5).
+
+Each test sequence goes once through the full-sequence forward; because the LSTM is causal the
+output at step i is the prediction from the measurements up to i. The error
+``|rho_hat / rho - 1| * 100`` is taken against the truth density (``truth_density``; not the
+extrapolated targets) and averaged over the cases still in flight at each step.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from rhoguide.learning.dataset import TARGET_ALTITUDES_M
+
+
+@dataclass
+class DensityEvaluation:
+    altitude_m: np.ndarray  # (39,)
+    step_index: np.ndarray  # (T,)
+    error_pct: np.ndarray  # (T, 39) mean over cases with step valid (NaN where none)
+    count: np.ndarray  # (T,) cases with that step valid
+    at_guidance_start_pct: np.ndarray  # (39,) mean over cases of the error at their own start
+    at_end_pct: np.ndarray  # (39,) mean over cases of the error at their last step
+    n_cases: int
+    irreducible_pct: np.ndarray | None = None  # (39,) ideal predictor at guidance start
+    figure: Path | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        def arr(a: np.ndarray | None) -> list[float] | None:
+            return None if a is None else [round(float(v), 6) for v in a]
+
+        return {
+            "n_cases": self.n_cases,
+            "altitude_km": [float(h) / 1e3 for h in self.altitude_m],
+            "at_guidance_start_pct": arr(self.at_guidance_start_pct),
+            "at_end_pct": arr(self.at_end_pct),
+            "irreducible_at_guidance_start_pct": arr(self.irreducible_pct),
+            "max_at_guidance_start_pct": float(np.nanmax(self.at_guidance_start_pct)),
+            "mean_at_guidance_start_pct": float(np.nanmean(self.at_guidance_start_pct)),
+            "max_at_end_pct": float(np.nanmax(self.at_end_pct)),
+            "mean_at_end_pct": float(np.nanmean(self.at_end_pct)),
+            "figure": str(self.figure) if self.figure else None,
+            **self.extra,
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+
+def _rpscale(ds: xr.Dataset, default: float = 2.0) -> np.ndarray | float:
+    for name in ("rpscale", "perturbation_scale"):
+        if name in ds:
+            return np.asarray(ds[name].values, dtype=np.float64)
+
+    def find(obj: Any) -> float | None:
+        if isinstance(obj, dict):
+            for k, v in obj.items():
+                if k in ("rpscale", "perturbation_scale") and isinstance(v, int | float):
+                    return float(v)
+                r = find(v)
+                if r is not None:
+                    return r
+        if isinstance(obj, list):
+            for v in obj:
+                r = find(v)
+                if r is not None:
+                    return r
+        return None
+
+    try:
+        found = find(json.loads(ds.attrs.get("source_config", "") or "{}"))
+    except (TypeError, ValueError):
+        found = None
+    return default if found is None else found
+
+
+def _irreducible(ds: xr.Dataset, alt_gs: np.ndarray) -> np.ndarray | None:
+    """Mean percent error of the ideal predictor at guidance start, if the atmosphere package
+    provides ``ideal_relative_error`` (assumed to return a fraction, per case or averaged)."""
+    try:
+        from rhoguide.atmosphere import ideal_relative_error
+    except ImportError:
+        return None
+    try:
+        rel = np.asarray(
+            ideal_relative_error(TARGET_ALTITUDES_M, alt_gs, _rpscale(ds)), dtype=np.float64
+        )
+    except Exception:  # an interface still in flux must not break evaluation
+        return None
+    if rel.shape == (alt_gs.size, TARGET_ALTITUDES_M.size):
+        rel = np.nanmean(rel, axis=0)
+    if rel.shape != TARGET_ALTITUDES_M.shape:
+        return None
+    return 100.0 * rel
+
+
+def evaluate_density(
+    model: Any,
+    dataset: xr.Dataset,
+    cases: np.ndarray | None = None,
+    batch_size: int = 256,
+    out_dir: str | os.PathLike[str] | None = None,
+    n_trajectories: int = 50,
+) -> DensityEvaluation:
+    """Mean percent density error per (step, altitude) of ``model`` over ``dataset``.
+
+    Args:
+        model: a ``DensityLSTM`` (put in eval mode here).
+        dataset: a data set from ``build_dataset``.
+        cases: positional case indices to evaluate (default all).
+        out_dir: when given, the contour + slices figure goes to ``out_dir/density_error.png``.
+    """
+    import torch
+
+    ds = dataset if cases is None else dataset.isel(case=np.asarray(cases))
+    model.eval()
+    feats = np.asarray(ds["features"].values, dtype=np.float64)
+    lengths = np.asarray(ds["length"].values).astype(np.int64)
+    gs = np.asarray(ds["guidance_start"].values).astype(np.int64)
+    rho = np.asarray(ds["truth_density"].values, dtype=np.float64)
+    n, t_max, _ = feats.shape
+    n_alt = rho.shape[1]
+    err_sum = np.zeros((t_max, n_alt))
+    count = np.zeros(t_max, np.int64)
+    at_gs = np.full((n, n_alt), np.nan)
+    at_end = np.full((n, n_alt), np.nan)
+    order = np.argsort(lengths, kind="stable")
+    with torch.inference_mode():
+        for b in range(0, n, batch_size):
+            idx = order[b : b + batch_size]
+            tb = int(lengths[idx].max())
+            eta = model(feats[idx, :tb]).cpu().numpy()  # (B, tb, 39) float64
+            err = np.abs(10.0 ** (-(eta**2)) / rho[idx, None, :] - 1.0) * 100.0
+            valid = np.arange(tb)[None, :] < lengths[idx, None]
+            err_sum[:tb] += np.where(valid[:, :, None], err, 0.0).sum(axis=0)
+            count[:tb] += valid.sum(axis=0)
+            rows = np.arange(idx.size)
+            at_end[idx] = err[rows, lengths[idx] - 1]
+            has = gs[idx] >= 0
+            at_gs[idx[has]] = err[rows[has], gs[idx][has]]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        error_pct = err_sum / count[:, None]
+    error_pct[count == 0] = np.nan
+    has_gs = gs >= 0
+    alt_gs = feats[np.flatnonzero(has_gs), gs[has_gs], 0] - _r_mars()
+    irreducible = _irreducible(ds, alt_gs) if has_gs.any() else None
+    ev = DensityEvaluation(
+        altitude_m=TARGET_ALTITUDES_M.copy(), step_index=np.arange(t_max), error_pct=error_pct,
+        count=count,
+        at_guidance_start_pct=np.nanmean(at_gs[has_gs], axis=0) if has_gs.any()
+        else np.full(n_alt, np.nan),
+        at_end_pct=np.nanmean(at_end, axis=0), n_cases=n, irreducible_pct=irreducible,
+        extra={"median_guidance_start_step": int(np.median(gs[has_gs])) if has_gs.any() else -1},
+    )
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        alt_traj = feats[:n_trajectories, :, 0] - _r_mars()
+        ev.figure = plot_error(ev, alt_traj, out / "density_error.png")
+    return ev
+
+
+def _r_mars() -> float:
+    from rhoguide.constants import R_MARS
+
+    return R_MARS
+
+
+def plot_error(ev: DensityEvaluation, trajectories_alt_m: np.ndarray, path: Path) -> Path:
+    """Contour + slices via ``rhoguide.evaluation.figures.plot_density_error`` when present,
+    else a plain matplotlib version."""
+    gs_step = int(ev.extra.get("median_guidance_start_step", -1))
+    last = int(np.max(np.flatnonzero(ev.count > 0))) if (ev.count > 0).any() else 0
+    slices = sorted({0, max(gs_step, 0), last // 2, last})
+    try:
+        from rhoguide.evaluation.figures import plot_density_error
+    except ImportError:
+        plot_density_error = None
+    if plot_density_error is not None:
+        plot_density_error(
+            ev.error_pct, ev.step_index, ev.altitude_m, path,
+            trajectories_alt_m=trajectories_alt_m, guidance_start_step=gs_step,
+            slices=slices, irreducible_pct=ev.irreducible_pct,
+        )
+        return path
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4.5))
+    ok = ev.count > 0
+    z = np.log10(np.clip(ev.error_pct[ok].T, 1e-2, None))
+    cs = a0.contourf(ev.step_index[ok], ev.altitude_m / 1e3, z, levels=20, cmap="viridis")
+    fig.colorbar(cs, ax=a0, label="log10 mean error [%]")
+    for tr in trajectories_alt_m:
+        a0.plot(np.arange(tr.size), tr / 1e3, "r-", lw=0.4, alpha=0.6)
+    if gs_step >= 0:
+        a0.axvline(gs_step, color="w", lw=1.5)
+    a0.set_ylim(ev.altitude_m[0] / 1e3, ev.altitude_m[-1] / 1e3)
+    a0.set_xlabel("time step [s]")
+    a0.set_ylabel("altitude [km]")
+    for s in slices:
+        a1.semilogx(ev.error_pct[s], ev.altitude_m / 1e3, label=f"step {s}")
+    if ev.irreducible_pct is not None:
+        a1.semilogx(ev.irreducible_pct, ev.altitude_m / 1e3, "k--", label="ideal predictor")
+    a1.set_xlabel("mean error [%]")
+    a1.set_ylabel("altitude [km]")
+    a1.grid(True, which="both", alpha=0.3)
+    a1.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

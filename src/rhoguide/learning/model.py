@@ -1,0 +1,214 @@
+"""The density LSTM (paper s. II, Fig. 3) with its z-score normaliser, and checkpoints."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+import rhoguide
+from rhoguide.learning.dataset import _default_mode
+from rhoguide.sensors import N_FEATURES
+
+CHECKPOINT_FORMAT = "rhoguide-density-lstm"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    n_features: int = N_FEATURES
+    hidden: int = 256
+    layers: int = 2
+    dropout: float = 0.2
+    n_outputs: int = 39
+
+
+def normalisation_stats(
+    features: np.ndarray, lengths: np.ndarray, targets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """z-score statistics of the paper's eqs. 23-26 (float64).
+
+    Features: mean and std per component over the valid time steps, each trajectory weighted
+    equally (the inner 1/N(k) average, then the 1/K average). Targets: mean and std over samples.
+    A zero std (a constant component) is replaced by 1.
+    """
+    x = np.asarray(features, dtype=np.float64)
+    lengths = np.asarray(lengths, dtype=np.int64)
+    valid = np.arange(x.shape[1])[None, :] < lengths[:, None]
+    w = valid / lengths[:, None]  # (K, T): 1/N(k) on valid steps
+    xz = np.where(valid[:, :, None], x, 0.0)
+    k = x.shape[0]
+    mean = np.einsum("kt,ktj->j", w, xz) / k
+    dev2 = np.where(valid[:, :, None], (xz - mean) ** 2, 0.0)
+    std = np.sqrt(np.einsum("kt,ktj->j", w, dev2) / k)
+    y = np.asarray(targets, dtype=np.float64)
+    t_mean = y.mean(axis=0)
+    t_std = y.std(axis=0)
+    std = np.where(std > 0, std, 1.0)
+    t_std = np.where(t_std > 0, t_std, 1.0)
+    return mean, std, t_mean, t_std
+
+
+class DensityLSTM(nn.Module):
+    """Stacked single-layer LSTMs, each followed by dropout, then a linear head (paper Fig. 3).
+
+    Sequence to sequence: ``forward`` returns a prediction at every step from the measurements
+    up to that step (the network is causal). The z-score normaliser lives in float64 buffers
+    (``feature_mean/std``, ``target_mean/std``) so a checkpoint is self-contained.
+    """
+
+    def __init__(
+        self,
+        n_features: int = N_FEATURES,
+        hidden: int = 256,
+        layers: int = 2,
+        dropout: float = 0.2,
+        n_outputs: int = 39,
+    ) -> None:
+        super().__init__()
+        self.config = ModelConfig(n_features, hidden, layers, dropout, n_outputs)
+        sizes = [n_features] + [hidden] * layers
+        self.lstms = nn.ModuleList(
+            nn.LSTM(sizes[i], hidden, num_layers=1, batch_first=True) for i in range(layers)
+        )
+        self.drops = nn.ModuleList(nn.Dropout(dropout) for _ in range(layers))
+        self.head = nn.Linear(hidden, n_outputs)
+        f64 = torch.float64
+        self.register_buffer("feature_mean", torch.zeros(n_features, dtype=f64))
+        self.register_buffer("feature_std", torch.ones(n_features, dtype=f64))
+        self.register_buffer("target_mean", torch.zeros(n_outputs, dtype=f64))
+        self.register_buffer("target_std", torch.ones(n_outputs, dtype=f64))
+
+    # -- normaliser ---------------------------------------------------------------------------
+    def set_normalisation(
+        self,
+        feature_mean: np.ndarray,
+        feature_std: np.ndarray,
+        target_mean: np.ndarray,
+        target_std: np.ndarray,
+    ) -> None:
+        for name, v in (
+            ("feature_mean", feature_mean),
+            ("feature_std", feature_std),
+            ("target_mean", target_mean),
+            ("target_std", target_std),
+        ):
+            buf = getattr(self, name)
+            buf.copy_(torch.as_tensor(np.asarray(v, dtype=np.float64)).to(buf.device))
+
+    def fit_normalisation(
+        self, features: np.ndarray, lengths: np.ndarray, targets: np.ndarray
+    ) -> None:
+        """Compute and store the normaliser from a training split."""
+        self.set_normalisation(*normalisation_stats(features, lengths, targets))
+
+    def normalise_features(self, x_raw: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """Raw features (..., n_features) -> normalised float32 (computed in float64; NaN -> 0)."""
+        x = torch.as_tensor(x_raw, device=self.feature_mean.device).to(torch.float64)
+        xn = (x - self.feature_mean) / self.feature_std
+        return torch.nan_to_num(xn, nan=0.0).to(torch.float32)
+
+    def normalise_targets(self, eta: torch.Tensor | np.ndarray) -> torch.Tensor:
+        y = torch.as_tensor(eta, device=self.target_mean.device).to(torch.float64)
+        return ((y - self.target_mean) / self.target_std).to(torch.float32)
+
+    def denormalise_targets(self, y: torch.Tensor) -> torch.Tensor:
+        """Normalised outputs -> eta (float64)."""
+        return y.to(torch.float64) * self.target_std + self.target_mean
+
+    # -- forward --------------------------------------------------------------------------------
+    def normalised_forward(self, xn: torch.Tensor) -> torch.Tensor:
+        """Normalised features (B, T, n_features) float32 -> normalised eta (B, T, n_outputs)."""
+        h = xn
+        for lstm, drop in zip(self.lstms, self.drops, strict=True):
+            h, _ = lstm(h)
+            h = drop(h)
+        return self.head(h)
+
+    def forward(
+        self, x_raw: torch.Tensor | np.ndarray, lengths: torch.Tensor | np.ndarray | None = None
+    ) -> torch.Tensor:
+        """Raw features (B, T, n_features) -> eta (B, T, n_outputs), float64, every step.
+
+        NaN padding is harmless (replaced by 0 after normalisation; the network is causal, so
+        outputs at valid steps never see it). With ``lengths``, outputs at padded steps are NaN.
+        """
+        y = self.denormalise_targets(self.normalised_forward(self.normalise_features(x_raw)))
+        if lengths is not None:
+            lengths_t = torch.as_tensor(lengths, device=y.device)
+            pad = torch.arange(y.shape[1], device=y.device)[None, :] >= lengths_t[:, None]
+            y = y.masked_fill(pad[:, :, None], float("nan"))
+        return y
+
+
+# -- checkpoints --------------------------------------------------------------------------------
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    _default_mode(tmp)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_checkpoint(
+    path: str | os.PathLike[str],
+    model: DensityLSTM,
+    config: dict[str, Any] | None = None,
+    optimizer_state: dict[str, Any] | None = None,
+    epoch: int = 0,
+    history: dict[str, list[float]] | None = None,
+    **extra: Any,
+) -> Path:
+    """Write a self-contained checkpoint atomically.
+
+    Holds the weights and normaliser buffers (``state_dict``), the model config, the training
+    config ``config``, the loss ``history``, ``epoch``, optionally the optimizer state and any
+    ``extra`` entries (scheduler and RNG states for resuming, the data split), and the rhoguide
+    and torch versions.
+    """
+    path = Path(path)
+    state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    obj = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_VERSION,
+        "model_config": asdict(model.config),
+        "state_dict": state,
+        "training_config": dict(config or {}),
+        "history": dict(history or {}),
+        "epoch": int(epoch),
+        "optimizer_state": optimizer_state,
+        "rhoguide_version": rhoguide.__version__,
+        "torch_version": str(torch.__version__),
+        **extra,
+    }
+    _atomic_torch_save(obj, path)
+    return path
+
+
+def load_checkpoint(
+    path: str | os.PathLike[str], map_location: str | torch.device = "cpu"
+) -> tuple[DensityLSTM, dict[str, Any]]:
+    """Read a checkpoint -> (model in eval mode, meta). ``meta`` is everything but the weights."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"LSTM checkpoint not found: {path}")
+    obj = torch.load(path, map_location=map_location, weights_only=True)
+    if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a rhoguide density-LSTM checkpoint")
+    model = DensityLSTM(**obj["model_config"])
+    model.load_state_dict(obj["state_dict"])
+    model.to(map_location)
+    model.eval()
+    meta = {k: v for k, v in obj.items() if k != "state_dict"}
+    return model, meta

@@ -1,0 +1,355 @@
+"""Training of the density LSTM (paper s. IV.C): Adam, lr_k = lr0 / (1 + decay k) per mini-batch,
+gradient-norm clipping at 1, masked sequence-to-sequence MSE in normalised space.
+
+Variable-length sequences are batched by **padding + mask with batches grouped by length**:
+each epoch the training cases are sorted by length (ties broken at random), cut into
+mini-batches, each batch is truncated to its longest sequence, and the batch order is shuffled.
+Packed sequences (``pack_padded_sequence``) give the same loss but were measured 17x slower on
+CPU with torch 2.13 (DESIGN s.5), so they are not used. Because the LSTM is causal, the padded
+steps (which come after every valid step) never influence a valid output; the mask removes
+them from the loss.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import xarray as xr
+
+from rhoguide.learning.dataset import open_dataset, split
+from rhoguide.learning.model import DensityLSTM, load_checkpoint, save_checkpoint
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training options; defaults are the paper's (s. IV.C) except ``epochs``."""
+
+    epochs: int = 500
+    batch_size: int = 128
+    lr0: float = 1e-3
+    decay: float = 1e-3  # lr_k = lr0 / (1 + decay * k), k = mini-batch iteration
+    clip_norm: float = 1.0
+    seed: int = 0
+    device: str = "auto"  # auto | cpu | cuda
+    hidden: int = 256
+    layers: int = 2
+    dropout: float = 0.2
+    n_train: int = 4000
+    n_val: int = 1000
+
+    def __post_init__(self) -> None:
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"device must be auto, cpu or cuda, got {self.device!r}")
+        for name in ("epochs", "batch_size", "hidden", "layers", "n_train"):
+            if getattr(self, name) < (0 if name == "epochs" else 1):
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.n_val < 1:
+            raise ValueError(f"n_val must be >= 1, got {self.n_val}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+
+
+@dataclass
+class TrainResult:
+    out_dir: Path
+    last_checkpoint: Path
+    best_checkpoint: Path
+    history_path: Path
+    plot_path: Path | None
+    history: dict[str, list[float]]
+    best_epoch: int
+    best_val_loss: float
+    model: DensityLSTM | None = field(default=None, repr=False)
+
+
+def resolve_device(device: str) -> torch.device:
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("device 'cuda' requested but torch sees no CUDA device")
+    return torch.device(device)
+
+
+def sequence_loss(pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """Masked MSE: mean over the valid steps (t < length) and the outputs.
+
+    Args:
+        pred: (B, T, M) normalised predictions at every step.
+        target: (B, M) normalised targets (the profile is the same at every step).
+        lengths: (B,) valid steps per sequence.
+    """
+    mask = torch.arange(pred.shape[1], device=pred.device)[None, :] < lengths[:, None]
+    se = ((pred - target[:, None, :]) ** 2).mean(dim=-1)
+    se = torch.where(mask, se, torch.zeros((), dtype=se.dtype, device=se.device))
+    return se.sum() / mask.sum().clamp_min(1)
+
+
+@dataclass
+class _Split:
+    x: torch.Tensor  # (N, T, F) normalised float32, padding 0
+    y: torch.Tensor  # (N, M) normalised float32
+    lengths: torch.Tensor  # (N,) int64 (on device)
+    lengths_np: np.ndarray
+
+
+def _prepare(model: DensityLSTM, ds: xr.Dataset, device: torch.device) -> _Split:
+    x = model.normalise_features(np.asarray(ds["features"].values, dtype=np.float64))
+    y = model.normalise_targets(np.asarray(ds["eta"].values, dtype=np.float64))
+    lengths_np = np.asarray(ds["length"].values).astype(np.int64)
+    return _Split(x.to(device), y.to(device), torch.as_tensor(lengths_np, device=device),
+                  lengths_np)
+
+
+def _batches(
+    lengths: np.ndarray, batch_size: int, gen: torch.Generator | None
+) -> Iterator[np.ndarray]:
+    """Mini-batches grouped by length; random tie-breaking and batch order when ``gen``."""
+    n = lengths.size
+    if gen is None:
+        order = np.argsort(lengths, kind="stable")
+    else:
+        keys = torch.rand(n, generator=gen, dtype=torch.float64).numpy()
+        order = np.lexsort((keys, lengths))
+    chunks = [order[i : i + batch_size] for i in range(0, n, batch_size)]
+    if gen is not None:
+        perm = torch.randperm(len(chunks), generator=gen).tolist()
+        chunks = [chunks[i] for i in perm]
+    yield from chunks
+
+
+def _batch(data: _Split, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    t_max = int(data.lengths_np[idx].max())
+    it = torch.as_tensor(idx, device=data.x.device)
+    return data.x[it, :t_max], data.y[it], data.lengths[it]
+
+
+def evaluate_loss(model: DensityLSTM, data: _Split, batch_size: int = 256) -> float:
+    """Mean masked loss over a split, in eval mode, weighted by valid steps."""
+    was_training = model.training
+    model.eval()
+    total, steps = 0.0, 0
+    with torch.inference_mode():
+        for idx in _batches(data.lengths_np, batch_size, None):
+            x, y, ln = _batch(data, idx)
+            n_steps = int(ln.sum())
+            total += float(sequence_loss(model.normalised_forward(x), y, ln)) * n_steps
+            steps += n_steps
+    model.train(was_training)
+    return total / max(steps, 1)
+
+
+@contextlib.contextmanager
+def _deterministic() -> Iterator[None]:
+    prev = torch.are_deterministic_algorithms_enabled()
+    prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(prev, warn_only=prev_warn)
+
+
+def _rng_state(gen: torch.Generator) -> dict[str, Any]:
+    state: dict[str, Any] = {"torch": torch.get_rng_state(), "shuffle": gen.get_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(gen: torch.Generator, state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    gen.set_state(state["shuffle"])
+    if "cuda" in state and torch.cuda.is_available():
+        with contextlib.suppress(RuntimeError, IndexError):
+            torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def plot_losses(train_loss: list[float], val_loss: list[float], path: Path) -> Path | None:
+    """Loss curves via ``rhoguide.evaluation.figures.plot_loss_curves`` when that module
+    exists, else a plain matplotlib figure."""
+    try:
+        from rhoguide.evaluation.figures import plot_loss_curves
+    except ImportError:
+        plot_loss_curves = None
+    if plot_loss_curves is not None:
+        plot_loss_curves(train_loss, val_loss, path)
+        return path
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ep = np.arange(1, len(train_loss) + 1)
+    ax.semilogy(ep, train_loss, label="training")
+    ax.semilogy(ep, val_loss, label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss (normalised MSE)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def train(
+    dataset: xr.Dataset | str | os.PathLike[str],
+    config: TrainConfig,
+    out_dir: str | os.PathLike[str],
+    resume: bool = False,
+    progress: bool = True,
+    init_model: DensityLSTM | None = None,
+) -> TrainResult:
+    """Train a ``DensityLSTM``; checkpoints, ``history.json`` and ``loss.png`` go to ``out_dir``.
+
+    The data set is split with ``split(ds, n_train, n_val, rest, seed)``; the normaliser is fit
+    on the training split. ``last.pt`` (weights, optimizer, scheduler, RNG states, epoch,
+    history) is written atomically after every epoch and ``best.pt`` whenever the validation
+    loss improves. ``resume=True`` continues from ``last.pt`` exactly (same losses as an
+    uninterrupted run on the same device). ``init_model`` warm-starts from a trained model
+    (weights and normaliser; its architecture overrides hidden/layers/dropout).
+    Reproducible on CPU for a fixed seed.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    last_path, best_path = out / "last.pt", out / "best.pt"
+    history_path, plot_path = out / "history.json", out / "loss.png"
+    ds = dataset if isinstance(dataset, xr.Dataset) else open_dataset(dataset)
+    if init_model is not None:
+        mc = init_model.config
+        config = replace(config, hidden=mc.hidden, layers=mc.layers, dropout=mc.dropout)
+    n_case = ds.sizes["case"]
+    if config.n_train + config.n_val > n_case:
+        raise ValueError(
+            f"data set has {n_case} cases, fewer than n_train {config.n_train} + n_val "
+            f"{config.n_val}; lower them (e.g. a preset for smaller data)"
+        )
+    tr, va, te = split(ds, config.n_train, config.n_val, None, config.seed)
+    device = resolve_device(config.device)
+
+    with _deterministic():
+        torch.manual_seed(config.seed)
+        gen = torch.Generator().manual_seed(config.seed)
+        model = DensityLSTM(
+            n_features=ds.sizes["feature"], hidden=config.hidden, layers=config.layers,
+            dropout=config.dropout, n_outputs=ds.sizes["target_altitude"],
+        )
+        if init_model is not None:
+            model.load_state_dict(init_model.state_dict())
+        else:
+            model.fit_normalisation(
+                tr["features"].values, tr["length"].values, tr["eta"].values
+            )
+        model.to(device)
+        opt = torch.optim.Adam(model.parameters(), lr=config.lr0)
+        decay = config.decay
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 1.0 / (1.0 + decay * k))
+        history: dict[str, list[float]] = {
+            "epoch": [], "train_loss": [], "val_loss": [], "lr": [], "epoch_time_s": []
+        }
+        start, best_val, best_epoch = 0, math.inf, 0
+        if resume and last_path.exists():
+            obj = torch.load(last_path, map_location=device, weights_only=True)
+            if obj["model_config"] != asdict(model.config):
+                raise ValueError(f"{last_path} has model {obj['model_config']}, config asks "
+                                 f"{asdict(model.config)}")
+            model.load_state_dict(obj["state_dict"])
+            opt.load_state_dict(obj["optimizer_state"])
+            sched.load_state_dict(obj["scheduler_state"])
+            _set_rng_state(gen, obj["rng_state"])
+            history = {k: list(v) for k, v in obj["history"].items()}
+            start, best_val, best_epoch = obj["epoch"], obj["best_val_loss"], obj["best_epoch"]
+
+        train_data, val_data = _prepare(model, tr, device), _prepare(model, va, device)
+        split_info = {
+            "seed": config.seed, "n_train": config.n_train, "n_val": config.n_val,
+            "dataset_id": str(ds.attrs.get("dataset_id", "")),
+            "test_case_index": [int(v) for v in te["case_index"].values],
+        }
+        cfg = asdict(config)
+        n_batches = math.ceil(config.n_train / config.batch_size)
+
+        bar = _progress(progress)
+        with bar:
+            task = bar.add_task("training", total=(config.epochs - start) * n_batches,
+                                loss="")
+            for epoch in range(start, config.epochs):
+                t0 = time.perf_counter()
+                model.train()
+                total, steps = 0.0, 0
+                for idx in _batches(train_data.lengths_np, config.batch_size, gen):
+                    x, y, ln = _batch(train_data, idx)
+                    opt.zero_grad(set_to_none=True)
+                    loss = sequence_loss(model.normalised_forward(x), y, ln)
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip_norm)
+                    opt.step()
+                    sched.step()
+                    n_steps = int(ln.sum())
+                    total += float(loss.detach()) * n_steps
+                    steps += n_steps
+                    bar.advance(task)
+                train_loss = total / max(steps, 1)
+                val_loss = evaluate_loss(model, val_data)
+                history["epoch"].append(epoch + 1)
+                history["train_loss"].append(train_loss)
+                history["val_loss"].append(val_loss)
+                history["lr"].append(float(sched.get_last_lr()[0]))
+                history["epoch_time_s"].append(time.perf_counter() - t0)
+                bar.update(task, loss=f"epoch {epoch + 1}/{config.epochs} "
+                                      f"train {train_loss:.4g} val {val_loss:.4g}")
+                if val_loss < best_val:
+                    best_val, best_epoch = val_loss, epoch + 1
+                    save_checkpoint(best_path, model, cfg, None, epoch + 1, history,
+                                    split=split_info, best_val_loss=best_val,
+                                    best_epoch=best_epoch)
+                save_checkpoint(
+                    last_path, model, cfg, opt.state_dict(), epoch + 1, history,
+                    scheduler_state=sched.state_dict(), rng_state=_rng_state(gen),
+                    split=split_info, best_val_loss=best_val, best_epoch=best_epoch,
+                )
+
+    _write_json(history_path, history)
+    plot = plot_losses(history["train_loss"], history["val_loss"], plot_path) \
+        if history["train_loss"] else None
+    if not best_path.exists() and last_path.exists():  # epochs=0 on a resumed run
+        model_b, _ = load_checkpoint(last_path)
+        save_checkpoint(best_path, model_b, cfg, None, start, history, split=split_info)
+    model.eval()
+    return TrainResult(out, last_path, best_path, history_path, plot, history, best_epoch,
+                       float(best_val), model.cpu())
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def _progress(enabled: bool) -> Any:
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+        TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[loss]}"),
+        disable=not enabled,
+    )
