@@ -7,6 +7,7 @@ docs/architecture.md (dim ``case``; ``status`` int8 with code -> name attributes
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import math
 import re
@@ -210,9 +211,10 @@ def test_relative_change_and_stopping_rule() -> None:
 
 def test_load_results_concatenates_shards(tmp_path: Path) -> None:
     ds = random_results(0, 20, 500.0, "lstm")
-    # netCDF3 via scipy: campaigns write h5netcdf, but h5py may be absent; the reader is the same
-    ds.isel(case=slice(10, 20)).to_netcdf(tmp_path / "b.nc", engine="scipy")
-    ds.isel(case=slice(0, 10)).to_netcdf(tmp_path / "a.nc", engine="scipy")
+    # campaigns write h5netcdf; fall back to netCDF3 (scipy) where h5py is absent
+    engine = "h5netcdf" if importlib.util.find_spec("h5py") else "scipy"
+    ds.isel(case=slice(10, 20)).to_netcdf(tmp_path / "b.nc", engine=engine)
+    ds.isel(case=slice(0, 10)).to_netcdf(tmp_path / "a.nc", engine=engine)
     loaded = load_results([tmp_path / "b.nc", tmp_path / "a.nc"])
     np.testing.assert_array_equal(loaded["case_index"].values, np.arange(20))
     assert summarize(loaded) == summarize(ds)
