@@ -11,10 +11,11 @@ from rhoguide.errors import check_range
 from rhoguide.frames import great_circle, spherical_to_cartesian
 
 #: Entry flight-path angle found by ``rhoguide trim`` against the built-in model's nominal
-#: atmosphere (dust 0.1, wave offset 1, no perturbation) at the mission latitude, with perfect
+#: atmosphere of the paper preset (dust 1.55, wave offset 2.0: the centre of Table 5; no
+#: perturbation) at 46 deg N, with perfect
 #: density knowledge, targeting a first bank sigma0 of 90 deg (DESIGN s.2). Recorded from
 #: ``rhoguide trim`` output; rerun it after changing the vehicle, the target or the atmosphere.
-TRIMMED_GAMMA0_DEG = -15.85
+TRIMMED_GAMMA0_DEG = -15.65
 
 
 @dataclass(frozen=True)

@@ -28,14 +28,14 @@ class ExponentialEstimator(Estimator):
     def reset(self, n: int, context: EstimatorContext) -> None:
         self.n = n
         self.context = context
+        # a real (contiguous) array: the numba predictor is compiled for C-contiguous rows
+        self._rows = np.tile(self._row, (n, 1))
 
     def update(self, measurements: np.ndarray, active: np.ndarray) -> None:
         return None
 
     def density(self) -> OnboardDensity:
-        return OnboardDensity(
-            np.broadcast_to(self._row, (self.n, self._row.size)), np.ones(self.n), np.ones(self.n)
-        )
+        return OnboardDensity(self._rows, np.ones(self.n), np.ones(self.n))
 
 
 class FadingMemoryEstimator(ExponentialEstimator):
