@@ -43,6 +43,8 @@ from rhoguide.errors import ConfigError, check_range
 CLIP_LOW, CLIP_HIGH = 0.1, 10.0
 #: GRAM caps the perturbation scale at 2 (DESIGN s.3).
 RPSCALE_MAX = 2.0
+#: Floor of the wave-offset multiplier (see wave_factor).
+WAVE_FLOOR = 0.1
 #: Dust optical depth range of GRAM and the paper (DESIGN s.3).
 DUST_MIN, DUST_MAX = 0.1, 3.0
 
@@ -99,10 +101,14 @@ def dust_factor(altitude: ArrayLike, dust: float) -> np.ndarray:
 
 
 def wave_factor(altitude: ArrayLike, wave_offset: float) -> np.ndarray:
-    """GRAM mean wave offset W = 1 + f(h) (A0 - 1), f = exp((h - 100 km)/20 km), 1 above 100 km."""
+    """GRAM mean wave offset W = 1 + f(h) (A0 - 1), f = exp((h - 100 km)/20 km), 1 above 100 km.
+
+    W is floored at WAVE_FLOOR = 0.1 so that A0 < 0.1 (A0 = 0 would empty the atmosphere above
+    100 km) keeps a positive density; 0.1 is the factor of GRAM's own density clip.
+    """
     hk = np.asarray(altitude, dtype=float) / KM
     f = np.exp((np.minimum(hk, 100.0) - 100.0) / 20.0)
-    return 1.0 + f * (wave_offset - 1.0)
+    return np.maximum(1.0 + f * (wave_offset - 1.0), WAVE_FLOOR)
 
 
 def fitted_mean_log_density(altitude: ArrayLike, latitude: float) -> np.ndarray:
