@@ -176,7 +176,13 @@ def test_to_dict_keys_and_round_trip(hand_case: xr.Dataset) -> None:
     [
         {"0": "landed", "3": "skipped"},
         {"flag_values": np.array([0, 3], dtype=np.int8), "flag_meanings": "landed skipped"},
-        {"landed": 0, "skipped": 3},
+        {"landed": 0, "skipped": 3, "_FillValue": -1, "valid_min": 0},
+        {
+            "flag_values": np.array([0, 3], dtype=np.int8),
+            "flag_meanings": "landed skipped",
+            "_FillValue": -1,
+            "long_name": "case outcome",
+        },
     ],
 )
 def test_status_attribute_forms(attrs: dict) -> None:

@@ -26,6 +26,7 @@ LANDED_NAME: str = "landed"
 WITHIN_RADIUS_M: float = 2_000.0
 #: The curriculum's stopping tolerance on the relative change of mean and std (paper, s.IV.D).
 CURRICULUM_TOLERANCE: float = 0.03
+_CF_NUMERIC_ATTRS = frozenset({"valid_min", "valid_max", "valid_range", "missing_value"})
 
 
 @dataclass(frozen=True)
@@ -103,8 +104,13 @@ def status_names(status: xr.DataArray) -> dict[int, str]:
         k = str(key).strip()
         if k.lstrip("-").isdigit():
             names[int(k)] = str(value)
-        elif isinstance(value, int | np.integer) and not isinstance(value, bool):
-            names.setdefault(int(value), k)
+    if not names:  # name -> code form; CF/netCDF bookkeeping attributes are not names
+        for key, value in attrs.items():
+            k = str(key).strip()
+            if k.startswith("_") or k in _CF_NUMERIC_ATTRS:
+                continue
+            if isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_):
+                names.setdefault(int(value), k)
     names.setdefault(LANDED_CODE, LANDED_NAME)
     return dict(sorted(names.items()))
 
