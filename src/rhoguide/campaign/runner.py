@@ -391,6 +391,10 @@ def run_campaign(
                 f"--cases {config.cases} exceeds the {n} profiles in {spec.gram_path}; "
                 "gram:PATH flies each profile once (profiles are not reused)"
             )
+    if chunk_fn is run_chunk:  # fail fast, in the driver, on a bad name or bad options
+        from rhoguide.estimators import make_estimator
+
+        make_estimator(config.estimator, **dict(config.estimator_options))
     done = storage.check_out_dir(out, resolved, resume)
     tasks = chunk_tasks(config, skip=done)
 

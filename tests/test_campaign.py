@@ -1,0 +1,319 @@
+"""Campaign: reproducible draws, atomic shards, resume, executors agree, CLI end to end.
+
+The storage / executor / resume tests run a *fake* chunk function (module level, so worker
+processes can import it) that derives per-case outputs from the drawn parameters only and
+leaves one marker file per call, so the tests can count how often each chunk really ran.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from rhoguide.campaign import (
+    CampaignConfig,
+    DispersionSpec,
+    chunk_tasks,
+    draw,
+    finished_chunks,
+    params_dataset,
+    parse_dispersions,
+    run_campaign,
+)
+from rhoguide.campaign import storage
+from rhoguide.errors import ConfigError
+
+FAKE_STATUS = {"flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "landed crashed"}
+
+
+def fake_chunk(task) -> xr.Dataset:
+    """Deterministic stand-in for ``run_chunk``: outputs are functions of the drawn params."""
+    opts = task.config.estimator_options
+    marker = Path(opts["marker_dir"])
+    marker.mkdir(parents=True, exist_ok=True)
+    (marker / f"chunk-{task.chunk:05d}-{uuid.uuid4().hex}").touch()
+    if task.chunk in opts.get("fail_chunks", ()):
+        raise RuntimeError(f"injected failure in chunk {task.chunk}")
+    params = task.params()
+    ds = params_dataset(params)
+    n = len(params)
+    noise = np.array([np.random.default_rng(p.noise_seed).normal() for p in params])
+    miss = 100.0 * np.array([p.dust for p in params]) + 10.0 * np.abs(noise)
+    ds["status"] = ("case", np.array([p.case_index % 7 == 6 for p in params], dtype=np.int8))
+    ds["status"].attrs.update(FAKE_STATUS)
+    ds["range_to_go_m"] = ("case", miss * np.sign(noise))
+    ds["crossrange_m"] = ("case", noise)
+    ds["miss_m"] = ("case", miss)
+    ds["final_altitude_m"] = ("case", np.full(n, 11e3))
+    ds["final_speed_mps"] = ("case", 1214.0 + np.array([p.wave_offset for p in params]))
+    ds["peak_load_g"] = ("case", np.full(n, 7.8))
+    ds["guidance_calls"] = ("case", np.full(n, 70, dtype=np.int32))
+    ds["reversals"] = ("case", np.full(n, 2, dtype=np.int32))
+    ds["time_of_flight_s"] = ("case", np.full(n, 140.0))
+    ds.attrs.update(config=task.config.to_json(), estimator=task.config.estimator)
+    return ds
+
+
+def _config(tmp_path: Path, cases: int = 23, chunk_size: int = 5, calls: str = "calls",
+            **opts) -> CampaignConfig:
+    return CampaignConfig(estimator="fake", cases=cases, chunk_size=chunk_size, seed=11,
+                          estimator_options={"marker_dir": str(tmp_path / calls), **opts})
+
+
+def _calls(tmp_path: Path, calls: str = "calls") -> list[int]:
+    """Chunk index of every call of ``fake_chunk`` that wrote into ``tmp_path/calls``."""
+    d = tmp_path / calls
+    return sorted(int(p.name.split("-")[1]) for p in d.iterdir()) if d.exists() else []
+
+
+# --------------------------------------------------------------------------- dispersions
+
+
+def test_draws_reproducible_by_seed_and_index_and_independent_of_chunking(tmp_path):
+    spec = parse_dispersions("paper")
+    one_by_one = [draw(spec, 7, i) for i in range(40)]
+    assert [draw(spec, 7, i) for i in range(40)] == one_by_one  # same (seed, index) -> same
+    for chunk_size in (1, 3, 40):
+        cfg = CampaignConfig(estimator="x", cases=40, chunk_size=chunk_size, seed=7)
+        via_chunks = [p for t in chunk_tasks(cfg) for p in t.params()]
+        assert via_chunks == one_by_one, f"chunk_size={chunk_size} changed the draws"
+    assert draw(spec, 8, 0) != draw(spec, 7, 0)
+    assert draw(spec, 7, 5) != draw(spec, 7, 6)
+    # The draw touches no global RNG state.
+    np.random.seed(0)
+    a = np.random.random()
+    np.random.seed(0)
+    draw(spec, 7, 3)
+    assert np.random.random() == a
+
+
+def test_paper_ranges_and_presets():
+    spec = parse_dispersions("paper")
+    ps = [draw(spec, 0, i) for i in range(2000)]
+    dust = np.array([p.dust for p in ps])
+    wave = np.array([p.wave_offset for p in ps])
+    seeds = np.array([p.atmosphere_seed for p in ps])
+    assert dust.min() >= 0.1 and dust.max() <= 3.0
+    assert wave.min() >= 1.5 and wave.max() <= 2.5
+    assert seeds.min() >= 1 and seeds.max() <= 900_000_000
+    assert {p.rpscale for p in ps} == {2.0}
+    # 2000 uniform draws: the mean is within 4 standard errors of the centre
+    # (sigma of U(a,b) is (b-a)/sqrt(12); SE = sigma/sqrt(2000)); fails by chance < 1e-4.
+    assert abs(dust.mean() - 1.55) < 4 * 2.9 / np.sqrt(12 * 2000)
+    assert abs(wave.mean() - 2.0) < 4 * 1.0 / np.sqrt(12 * 2000)
+    nom = draw(parse_dispersions("nominal"), 0, 5)
+    assert (nom.dust, nom.wave_offset, nom.rpscale) == (0.1, 1.0, 0.0)
+    # noise seed does not depend on the spec
+    assert nom.noise_seed == draw(spec, 0, 5).noise_seed
+    g = draw(parse_dispersions("gram:/some/where"), 0, 5)
+    assert g.profile_index == 5 and g.atmosphere_seed == -1
+
+
+def test_uniform_spec_validated_and_round_trips():
+    s = parse_dispersions("uniform:dust=0.5..1,wave=2,rpscale=1")
+    assert s.dust == (0.5, 1.0) and s.wave_offset == (2.0, 2.0) and s.rpscale == 1.0
+    assert parse_dispersions(s.name) == s
+    assert DispersionSpec.uniform(dust=(0.5, 1.0), wave_offset=2.0, rpscale=1.0) == s
+    for bad in ("uniform:dust=0..1", "uniform:rpscale=3", "uniform:dust=2..1", "uniform:foo=1",
+                "bogus", "uniform:wave=a..b"):
+        with pytest.raises(ConfigError):
+            parse_dispersions(bad)
+
+
+def test_truth_table_from_draw_is_reproducible():
+    spec = parse_dispersions("paper")
+    cfg = CampaignConfig(estimator="x", cases=1)
+    lat, lon = cfg.mission.entry_latitude, cfg.mission.entry_longitude
+    from rhoguide.campaign import truth_table
+
+    a = truth_table(draw(spec, 3, 4), spec, lat, lon)
+    b = truth_table(draw(spec, 3, 4), spec, lat, lon)
+    c = truth_table(draw(spec, 3, 5), spec, lat, lon)
+    np.testing.assert_array_equal(a.density, b.density)
+    assert not np.array_equal(a.density, c.density)
+
+
+def test_gram_spec_flies_profile_i(marsgram_dir):
+    from rhoguide.atmosphere import load_marsgram
+    from rhoguide.campaign import truth_table
+
+    path = str(marsgram_dir / "LAT60N.txt.gz")
+    spec = parse_dispersions(f"gram:{path}")
+    profiles = load_marsgram(path)
+    t = truth_table(draw(spec, 0, 1), spec, 0.0, 0.0)
+    np.testing.assert_array_equal(t.density, profiles[1].density)
+    with pytest.raises(ConfigError, match="profiles"):
+        truth_table(draw(spec, 0, len(profiles)), spec, 0.0, 0.0)
+
+
+# --------------------------------------------------------------------------- storage
+
+
+def test_crashed_writer_leaves_no_partial_shard(tmp_path):
+    """A writer killed mid-write (os._exit, no cleanup) leaves only a hidden .tmp file."""
+    script = f"""
+import os, numpy as np, xarray as xr
+from pathlib import Path
+from rhoguide.campaign import storage
+out = Path({str(tmp_path)!r})
+ds = xr.Dataset({{"case_index": ("case", np.arange(5))}})
+with storage.atomic_path(storage.shard_path(out, 0)) as tmp:
+    tmp.write_bytes(b"partial netCDF")
+    os._exit(1)
+"""
+    rc = subprocess.run([sys.executable, "-c", script], check=False).returncode
+    assert rc == 1
+    assert finished_chunks(tmp_path) == set()
+    assert not storage.shard_path(tmp_path, 0).exists()
+    assert len(list((tmp_path / "shards").glob(".*.tmp"))) == 1
+    assert storage.clean_temporary(tmp_path) == 1
+
+
+def test_failed_write_cleans_up_and_existing_shard_is_not_overwritten(tmp_path, monkeypatch):
+    ds = xr.Dataset({"case_index": ("case", np.arange(3))})
+
+    def boom(self, path, **kw):
+        Path(path).write_bytes(b"half")
+        raise OSError("disk full")
+
+    with monkeypatch.context() as m:
+        m.setattr(xr.Dataset, "to_netcdf", boom)
+        with pytest.raises(OSError):
+            storage.write_shard(tmp_path, 0, ds)
+    assert finished_chunks(tmp_path) == set()
+    assert list((tmp_path / "shards").iterdir()) == []
+    storage.write_shard(tmp_path, 0, ds)
+    with pytest.raises(FileExistsError):
+        storage.write_shard(tmp_path, 0, ds)
+
+
+# --------------------------------------------------------------------------- resume
+
+
+def test_resume_redoes_nothing_and_duplicates_nothing(tmp_path):
+    out = tmp_path / "out"
+    cfg = _config(tmp_path, fail_chunks=[3])  # chunks 0..4; chunk 3 fails the first time
+    with pytest.raises(RuntimeError, match="chunk 3"):
+        run_campaign(cfg, out, backend="serial", progress=False, chunk_fn=fake_chunk)
+    assert finished_chunks(out) == {0, 1, 2}  # serial stops at the failure; shards kept
+    assert _calls(tmp_path) == [0, 1, 2, 3]
+    assert not (out / "cases.nc").exists()
+
+    # An interrupted campaign (Ctrl-C during chunk 2), then resumed.
+    out2 = tmp_path / "out2"
+    cfg2 = _config(tmp_path, calls="calls2")
+    with pytest.raises(KeyboardInterrupt, match="--resume"):
+        run_campaign(cfg2, out2, backend="serial", progress=False,
+                     chunk_fn=_interrupt_at_chunk_two)
+    assert finished_chunks(out2) == {0, 1}
+    assert _calls(tmp_path, "calls2") == [0, 1]
+    res = run_campaign(cfg2, out2, backend="serial", progress=False, resume=True,
+                       chunk_fn=fake_chunk)
+    # every chunk ran exactly once over both runs: nothing redone, nothing duplicated
+    assert _calls(tmp_path, "calls2") == [0, 1, 2, 3, 4]
+    assert res.chunks_skipped == 2 and res.chunks_run == 3
+    np.testing.assert_array_equal(res.dataset["case_index"].values, np.arange(23))
+    # Resuming a finished campaign runs nothing and rewrites the same results.
+    again = run_campaign(cfg2, out2, backend="serial", progress=False, resume=True,
+                         chunk_fn=fake_chunk)
+    assert _calls(tmp_path, "calls2") == [0, 1, 2, 3, 4]
+    xr.testing.assert_identical(again.dataset.drop_attrs(), res.dataset.drop_attrs())
+    # The resumed campaign equals an uninterrupted one.
+    ref = run_campaign(_config(tmp_path, calls="calls3"), tmp_path / "ref", backend="serial",
+                       progress=False, chunk_fn=fake_chunk)
+    xr.testing.assert_equal(ref.dataset.drop_attrs(), res.dataset.drop_attrs())
+
+
+def _interrupt_at_chunk_two(task):
+    if task.chunk >= 2:
+        raise KeyboardInterrupt
+    return fake_chunk(task)
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    out = tmp_path / "out"
+    run_campaign(_config(tmp_path, cases=6), out, backend="serial", progress=False,
+                 chunk_fn=fake_chunk)
+    changed = CampaignConfig(estimator="fake", cases=6, chunk_size=5, seed=12,
+                             dispersions="nominal",
+                             estimator_options={"marker_dir": str(tmp_path / "calls")})
+    with pytest.raises(ConfigError, match=r"dispersions.*seed|seed.*dispersions") as e:
+        run_campaign(changed, out, backend="serial", progress=False, resume=True,
+                     chunk_fn=fake_chunk)
+    assert "mission" not in str(e.value).split("(")[0]
+    with pytest.raises(ConfigError, match="--resume"):  # a fresh run into a used directory
+        run_campaign(_config(tmp_path, cases=6), out, backend="serial", progress=False,
+                     chunk_fn=fake_chunk)
+    with pytest.raises(ConfigError, match="holds no config"):
+        run_campaign(_config(tmp_path, cases=6), tmp_path / "empty", backend="serial",
+                     progress=False, resume=True, chunk_fn=fake_chunk)
+
+
+def test_outputs_and_summary(tmp_path):
+    res = run_campaign(_config(tmp_path, cases=14, chunk_size=4), tmp_path / "o",
+                       backend="serial", progress=False, chunk_fn=fake_chunk)
+    ds = xr.open_dataset(res.cases_path, engine="h5netcdf")
+    np.testing.assert_array_equal(ds["case_index"].values, np.arange(14))
+    assert json.loads(ds.attrs["config"])["cases"] == 14
+    s = json.loads(res.summary_path.read_text())
+    assert s["cases"] == 14 and s["status_counts"] == {"landed": 12, "crashed": 2}
+    assert s["wall_s"] >= 0
+    stored = json.loads(res.config_path.read_text())
+    assert stored["seed"] == 11 and stored["chunk_size"] == 4
+    assert sorted(p.name for p in (tmp_path / "o" / "shards").iterdir()) == [
+        f"chunk-{i:05d}.nc" for i in range(4)]
+    ds.close()
+
+
+# --------------------------------------------------------------------------- executors
+
+
+def _run_with(fn, tmp_path, tag, **kw):
+    # progress on for one backend: exercise the bar (it goes to stderr)
+    return run_campaign(_config(tmp_path, cases=17, chunk_size=4), tmp_path / tag,
+                        chunk_fn=fn, **kw).dataset
+
+
+def test_backends_give_identical_results(tmp_path):
+    serial = _run_with(fake_chunk, tmp_path, "serial", backend="serial", progress=True)
+    local = _run_with(fake_chunk, tmp_path, "local", backend="local", workers=2,
+                      progress=False)
+    dask = _run_with(fake_chunk, tmp_path, "dask", backend="dask", workers=2, progress=False)
+    xr.testing.assert_identical(serial, local)
+    xr.testing.assert_identical(serial, dask)
+    assert _calls(tmp_path) == sorted(list(range(5)) * 3)  # each chunk once per backend
+
+
+def test_bad_executor_arguments(tmp_path):
+    cfg = _config(tmp_path, cases=2)
+    for kw, match in (({"backend": "gpu"}, "--backend"), ({"workers": 0}, "--workers"),
+                      ({"backend": "local", "scheduler": "tcp://x:1"}, "--scheduler"),
+                      ({"backend": "dask", "scheduler": "not an address"}, "--scheduler")):
+        with pytest.raises(ConfigError, match=match):
+            run_campaign(cfg, tmp_path / uuid.uuid4().hex, progress=False,
+                         chunk_fn=fake_chunk, **kw)
+
+
+def test_config_validation():
+    for kw in ({"cases": 0}, {"cases": -3}, {"chunk_size": 0}, {"seed": -1},
+               {"gamma0": 0.5}, {"dispersions": "nope"}, {"estimator": ""}):
+        with pytest.raises(ConfigError):
+            CampaignConfig(**{"estimator": "x", "cases": 1, **kw})
+    cfg = CampaignConfig(estimator="x", cases=1, gamma0=np.deg2rad(-15.5))
+    assert cfg.to_dict()["mission"]["entry_flight_path_angle"] == pytest.approx(
+        np.deg2rad(-15.5))
+    assert CampaignConfig(estimator="x", cases=1, vehicle={"mass": 1e4}).vehicle.mass == 1e4
+    with pytest.raises(ConfigError, match="allowed fields"):
+        CampaignConfig(estimator="x", cases=1, vehicle={"bogus": 1})
+
+
+if os.environ.get("RHOGUIDE_SKIP_SLOW"):  # pragma: no cover
+    pytest.skip("slow campaign tests skipped", allow_module_level=True)
