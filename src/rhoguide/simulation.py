@@ -256,3 +256,46 @@ def simulate(
         result.length = length
         result.guidance_start = guidance_start
     return result
+
+
+def trajectory_dataset(result: SimulationResult, mission: Mission, case: int = 0):
+    """The recorded 1 Hz trajectory of one case as a self-describing xarray Dataset."""
+    import xarray as xr
+
+    if result.nav is None or result.length is None or result.time is None:
+        raise ValueError("trajectory_dataset needs a result simulated with record=True")
+    n = int(result.length[case])
+    nav = result.nav[case, :n]
+    t = result.time[:n]
+
+    def var(values: np.ndarray, units: str, long_name: str) -> xr.DataArray:
+        return xr.DataArray(values, dims=("time",), attrs={"units": units, "long_name": long_name})
+
+    ds = xr.Dataset(
+        {
+            "altitude_m": var(nav[:, 0] - R_MARS, "m", "altitude above the reference sphere"),
+            "longitude_rad": var(nav[:, 1], "rad", "longitude"),
+            "latitude_rad": var(nav[:, 2], "rad", "latitude"),
+            "speed_mps": var(nav[:, 3], "m/s", "Mars-relative speed"),
+            "flight_path_angle_rad": var(nav[:, 4], "rad", "flight-path angle"),
+            "heading_rad": var(nav[:, 5], "rad", "heading, clockwise from north"),
+            "bank_rad": var(result.bank[case, :n], "rad", "bank angle command"),
+            "density_truth": var(result.density_truth[case, :n], "kg/m^3", "truth density"),
+            "density_onboard": var(result.density_onboard[case, :n], "kg/m^3",
+                                   "onboard model density at the vehicle (guidance calls)"),
+            "sensed_acceleration": xr.DataArray(
+                result.features[case, :n, 6:9], dims=("time", "axis"),
+                attrs={"units": "m/s^2", "long_name": "sensed aerodynamic acceleration, "
+                       "Mars-fixed axes"}),
+            "log10_p02": var(result.features[case, :n, 9], "log10(Pa)",
+                             "post-shock stagnation pressure"),
+        },
+        coords={"time": ("time", t, {"units": "s"}), "axis": ["x", "y", "z"]},
+        attrs={
+            "target_longitude_rad": mission.target_longitude,
+            "target_latitude_rad": mission.target_latitude,
+            "status": Status.names()[int(result.status[case])],
+            "guidance_start_s": float(result.guidance_start[case]),
+        },
+    )
+    return ds

@@ -1,0 +1,54 @@
+"""Helpers shared by the command modules: error handling, unit parsing, JSON output."""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import typer
+
+from rhoguide.errors import ConfigError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def friendly_errors(fn: F) -> F:
+    """Turn ConfigError / FileNotFoundError into one-line messages and exit code 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except (ConfigError, FileNotFoundError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            typer.echo("interrupted: finished work is kept; rerun with --resume to continue",
+                       err=True)
+            raise typer.Exit(130) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def emit_json(obj: dict) -> None:
+    sys.stdout.write(json.dumps(obj, default=float) + "\n")
+    sys.stdout.flush()
+
+
+def parse_gamma0(text: str | None) -> float | None | str:
+    """'auto' -> 'auto'; a number in degrees -> radians; None -> None (mission default)."""
+    from rhoguide.constants import DEG
+    from rhoguide.errors import check_range
+
+    if text is None:
+        return None
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        val = float(text)
+    except ValueError:
+        raise ConfigError(f"--gamma0 = {text!r}: give degrees in [-60, 0] or 'auto'") from None
+    return check_range("--gamma0", val, -60.0, 0.0, "deg") * DEG
