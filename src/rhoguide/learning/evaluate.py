@@ -30,6 +30,7 @@ class DensityEvaluation:
     at_end_pct: np.ndarray  # (39,) mean over cases of the error at their last step
     n_cases: int
     irreducible_pct: np.ndarray | None = None  # (39,) ideal predictor at guidance start
+    irreducible_step_pct: np.ndarray | None = None  # (T, 39) ideal predictor per step
     figure: Path | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -82,24 +83,28 @@ def _rpscale(ds: xr.Dataset, default: float = 2.0) -> np.ndarray | float:
     return default if found is None else found
 
 
-def _irreducible(ds: xr.Dataset, alt_gs: np.ndarray) -> np.ndarray | None:
-    """Mean percent error of the ideal predictor at guidance start, if the atmosphere package
-    provides ``ideal_relative_error`` (assumed to return a fraction, per case or averaged)."""
+def _irreducible_table(rpscale: float, alt_bins: np.ndarray, n_samples: int) -> np.ndarray | None:
+    """Ideal-predictor mean percent error (bins, 39) from ``rhoguide.atmosphere``, if present."""
     try:
         from rhoguide.atmosphere import ideal_relative_error
     except ImportError:
         return None
     try:
-        rel = np.asarray(
-            ideal_relative_error(TARGET_ALTITUDES_M, alt_gs, _rpscale(ds)), dtype=np.float64
+        tab = ideal_relative_error(
+            TARGET_ALTITUDES_M[None, :], alt_bins[:, None], float(rpscale), n_samples=n_samples
         )
     except Exception:  # an interface still in flux must not break evaluation
         return None
-    if rel.shape == (alt_gs.size, TARGET_ALTITUDES_M.size):
-        rel = np.nanmean(rel, axis=0)
-    if rel.shape != TARGET_ALTITUDES_M.shape:
-        return None
-    return 100.0 * rel
+    tab = np.asarray(tab, dtype=np.float64)
+    return tab if tab.shape == (alt_bins.size, TARGET_ALTITUDES_M.size) else None
+
+
+def _lookup(tab: np.ndarray, alt_bins: np.ndarray, alt: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``tab`` (bins, 39) at vehicle altitudes ``alt`` (...,)."""
+    a = np.clip(alt, alt_bins[0], alt_bins[-1])
+    j = np.clip(np.searchsorted(alt_bins, a, side="right") - 1, 0, alt_bins.size - 2)
+    w = ((a - alt_bins[j]) / (alt_bins[j + 1] - alt_bins[j]))[..., None]
+    return tab[j] * (1.0 - w) + tab[j + 1] * w
 
 
 def evaluate_density(
@@ -109,6 +114,8 @@ def evaluate_density(
     batch_size: int = 256,
     out_dir: str | os.PathLike[str] | None = None,
     n_trajectories: int = 50,
+    irreducible: bool = True,
+    irreducible_samples: int = 4000,
 ) -> DensityEvaluation:
     """Mean percent density error per (step, altitude) of ``model`` over ``dataset``.
 
@@ -117,6 +124,10 @@ def evaluate_density(
         dataset: a data set from ``build_dataset``.
         cases: positional case indices to evaluate (default all).
         out_dir: when given, the contour + slices figure goes to ``out_dir/density_error.png``.
+        irreducible: also compute the ideal causal predictor's error
+            (``rhoguide.atmosphere.ideal_relative_error``, when that exists) at each case's
+            vehicle altitude (tabulated on 1 km bins, ``irreducible_samples`` Monte Carlo
+            draws, perturbation scale from the data set's campaign config, default 2).
     """
     import torch
 
@@ -150,14 +161,30 @@ def evaluate_density(
         error_pct = err_sum / count[:, None]
     error_pct[count == 0] = np.nan
     has_gs = gs >= 0
-    alt_gs = feats[np.flatnonzero(has_gs), gs[has_gs], 0] - _r_mars()
-    irreducible = _irreducible(ds, alt_gs) if has_gs.any() else None
+    irreducible = irr_step = None
+    if irreducible:
+        rps = np.nanmean(np.atleast_1d(_rpscale(ds)))
+        alt_bins = np.arange(0.0, 140e3 + 1.0, 1e3)
+        tab = _irreducible_table(float(rps), alt_bins, irreducible_samples)
+        if tab is not None:
+            alt = feats[:, :, 0] - _r_mars()  # (n, T), NaN padded
+            valid = np.arange(t_max)[None, :] < lengths[:, None]
+            per = _lookup(tab, alt_bins, np.nan_to_num(alt, nan=0.0))  # (n, T, 39)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                irr_step = np.where(valid[:, :, None], per, 0.0).sum(axis=0) / count[:, None]
+            irr_step[count == 0] = np.nan
+            if has_gs.any():
+                rows = np.flatnonzero(has_gs)
+                irreducible = per[rows, gs[rows]].mean(axis=0)
+            else:
+                irreducible = None
     ev = DensityEvaluation(
         altitude_m=TARGET_ALTITUDES_M.copy(), step_index=np.arange(t_max), error_pct=error_pct,
         count=count,
         at_guidance_start_pct=np.nanmean(at_gs[has_gs], axis=0) if has_gs.any()
         else np.full(n_alt, np.nan),
         at_end_pct=np.nanmean(at_end, axis=0), n_cases=n, irreducible_pct=irreducible,
+        irreducible_step_pct=irr_step,
         extra={"median_guidance_start_step": int(np.median(gs[has_gs])) if has_gs.any() else -1},
     )
     if out_dir is not None:
@@ -188,7 +215,7 @@ def plot_error(ev: DensityEvaluation, trajectories_alt_m: np.ndarray, path: Path
         plot_density_error(
             ev.error_pct, ev.step_index, ev.altitude_m, path,
             trajectories_alt_m=trajectories_alt_m, guidance_start_step=gs_step,
-            slices=slices, irreducible_pct=ev.irreducible_pct,
+            slices=slices, irreducible_pct=ev.irreducible_step_pct,
         )
         return path
     import matplotlib
@@ -210,8 +237,9 @@ def plot_error(ev: DensityEvaluation, trajectories_alt_m: np.ndarray, path: Path
     a0.set_ylabel("altitude [km]")
     for s in slices:
         a1.semilogx(ev.error_pct[s], ev.altitude_m / 1e3, label=f"step {s}")
-    if ev.irreducible_pct is not None:
-        a1.semilogx(ev.irreducible_pct, ev.altitude_m / 1e3, "k--", label="ideal predictor")
+    if ev.irreducible_step_pct is not None:
+        for s in slices:
+            a1.semilogx(ev.irreducible_step_pct[s], ev.altitude_m / 1e3, "k--", lw=0.8)
     a1.set_xlabel("mean error [%]")
     a1.set_ylabel("altitude [km]")
     a1.grid(True, which="both", alpha=0.3)

@@ -1,0 +1,116 @@
+"""LSTM cost: streaming step (NumPy vs torch) and training epoch time (quick vs paper preset).
+
+Usage: .venv/bin/python benchmarks/bench_lstm.py [--n 1,100,1000,5000] [--hidden 64,256]
+       [--steps 30] [--train-batches 3] [--seq-len 140] [--device cpu|cuda] [--skip-train]
+
+Streaming: microseconds per case per step, averaged over ``--steps`` calls after one warm-up
+call, every row active. Training: seconds per epoch of ``n_train`` = 4000 cases, measured on
+``--train-batches`` synthetic batches of sequence length ``--seq-len`` (forward, masked loss,
+backward, clip, Adam step) after one warm-up batch and extrapolated linearly in batches.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from rhoguide.learning.inference import NumpyLSTMStepper, TorchLSTMStepper
+from rhoguide.learning.model import DensityLSTM
+from rhoguide.learning.presets import PRESETS
+from rhoguide.learning.train import sequence_loss
+
+
+def _model(hidden: int, layers: int = 2) -> DensityLSTM:
+    torch.manual_seed(0)
+    return DensityLSTM(hidden=hidden, layers=layers).eval()
+
+
+def bench_step(n: int, hidden: int, steps: int) -> dict[str, float]:
+    model = _model(hidden)
+    rng = np.random.default_rng(0)
+    xs = rng.standard_normal((steps + 1, n, 10))
+    active = np.ones(n, bool)
+    out = {}
+    for name, stepper in (
+        ("numpy64", NumpyLSTMStepper(model, np.float64)),
+        ("numpy32", NumpyLSTMStepper(model, np.float32)),
+        ("torch", TorchLSTMStepper(model)),
+    ):
+        stepper.reset(n)
+        stepper.step(xs[0], active)
+        t0 = time.perf_counter()
+        for k in range(1, steps + 1):
+            stepper.step(xs[k], active)
+        out[name] = (time.perf_counter() - t0) / steps / n * 1e6
+    return out
+
+
+def bench_epoch(preset: str, seq_len: int, batches: int, device: str) -> float:
+    cfg = PRESETS[preset]
+    dev = torch.device(device)
+    torch.manual_seed(0)
+    model = DensityLSTM(hidden=cfg.hidden, layers=cfg.layers, dropout=cfg.dropout).to(dev)
+    model.train()
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr0)
+    b = cfg.batch_size
+    x = torch.randn(b, seq_len, 10, device=dev)
+    y = torch.randn(b, 39, device=dev)
+    ln = torch.full((b,), seq_len, device=dev)
+
+    def one() -> None:
+        opt.zero_grad(set_to_none=True)
+        loss = sequence_loss(model.normalised_forward(x), y, ln)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+
+    one()
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(batches):
+        one()
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    per_batch = (time.perf_counter() - t0) / batches
+    return per_batch * np.ceil(4000 / b)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--n", default="1,100,1000,5000")
+    ap.add_argument("--hidden", default="64,256")
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--train-batches", type=int, default=3)
+    ap.add_argument("--seq-len", type=int, default=140)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--skip-train", action="store_true")
+    ap.add_argument("--skip-step", action="store_true")
+    a = ap.parse_args()
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, device {a.device}")
+    if not a.skip_step:
+        print("\nstreaming step, us per case per step (2 layers)")
+        print(f"{'hidden':>6} {'N':>6} {'numpy f64':>10} {'numpy f32':>10} {'torch':>10}")
+        for hidden in map(int, a.hidden.split(",")):
+            for n in map(int, a.n.split(",")):
+                steps = max(5, min(a.steps, 20000 // max(n, 1) + 5))
+                r = bench_step(n, hidden, steps)
+                print(f"{hidden:>6} {n:>6} {r['numpy64']:>10.2f} {r['numpy32']:>10.2f} "
+                      f"{r['torch']:>10.2f}")
+    if not a.skip_train:
+        print(f"\ntraining, s per 4000-case epoch at sequence length {a.seq_len} "
+              f"(extrapolated from {a.train_batches} batches)")
+        for preset in ("quick", "paper"):
+            c = PRESETS[preset]
+            s = bench_epoch(preset, a.seq_len, a.train_batches, a.device)
+            print(f"{preset:>6}: hidden {c.hidden} x{c.layers}, batch {c.batch_size}: "
+                  f"{s:8.2f} s/epoch  ({s * c.epochs / 60:.1f} min for {c.epochs} epochs "
+                  f"of 4000; {s * c.epochs * c.n_train / 4000 / 60:.1f} min at n_train "
+                  f"{c.n_train})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""``rhoguide dataset``, ``rhoguide train`` and ``rhoguide evaluate-density``.
+
+torch and xarray are imported inside the commands so that ``rhoguide --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rhoguide.cli import app
+from rhoguide.cli._common import emit_json, friendly_errors
+from rhoguide.errors import ConfigError
+
+
+@app.command("dataset")
+@friendly_errors
+def dataset_cmd(
+    from_campaign: Annotated[Path, typer.Option("--from-campaign", help=(
+        "campaign output folder holding cases.nc (run with --save-dataset)"))],
+    noise: Annotated[bool, typer.Option("--noise", help=(
+        "add the paper's Table 4 measurement noise to the features"))] = False,
+    seed: Annotated[int, typer.Option("--seed", help="noise seed")] = 0,
+    out: Annotated[Path | None, typer.Option("--out", help=(
+        "output file (default DIR/dataset.nc, or DIR/dataset_noise.nc with --noise)"))] = None,
+) -> None:
+    """Build an LSTM training data set (eta targets on 4..80 km) from campaign results."""
+    from rhoguide.learning.dataset import build_dataset, open_dataset, save_dataset
+
+    cases_path = from_campaign / "cases.nc"
+    if not cases_path.exists():
+        raise FileNotFoundError(f"{cases_path} (the campaign's merged per-case file)")
+    cases = open_dataset(cases_path)
+    try:
+        ds = build_dataset(cases, noise=noise, seed=seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    out = out or from_campaign / ("dataset_noise.nc" if noise else "dataset.nc")
+    save_dataset(ds, out)
+    typer.echo(f"wrote {out}: {ds.sizes['case']} cases, {ds.sizes['step']} steps max, "
+               f"noise={'on' if noise else 'off'}")
+
+
+@app.command("train")
+@friendly_errors
+def train_cmd(
+    dataset: Annotated[Path, typer.Option("--dataset", help="data set from `rhoguide dataset`")],
+    preset: Annotated[str, typer.Option("--preset", help="quick | paper")] = "quick",
+    epochs: Annotated[int | None, typer.Option("--epochs", help="override the preset")] = None,
+    device: Annotated[str, typer.Option("--device", help="auto | cpu | cuda")] = "auto",
+    out: Annotated[Path, typer.Option("--out", help="output folder")] = Path("runs/lstm"),
+    resume: Annotated[bool, typer.Option("--resume", help="continue from OUT/last.pt")] = False,
+    seed: Annotated[int | None, typer.Option("--seed", help="override the preset seed")] = None,
+    n_train: Annotated[int | None, typer.Option("--n-train", help="override")] = None,
+    n_val: Annotated[int | None, typer.Option("--n-val", help="override")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
+) -> None:
+    """Train the density LSTM; writes OUT/last.pt, OUT/best.pt, OUT/history.json, OUT/loss.png."""
+    from rhoguide.learning.presets import PRESETS, get_preset
+    from rhoguide.learning.train import train
+
+    if preset not in PRESETS:
+        raise ConfigError(f"--preset = {preset!r}: allowed {', '.join(sorted(PRESETS))}")
+    if device not in ("auto", "cpu", "cuda"):
+        raise ConfigError(f"--device = {device!r}: allowed auto, cpu, cuda")
+    try:
+        cfg = get_preset(preset, epochs=epochs, device=device, seed=seed, n_train=n_train,
+                         n_val=n_val)
+        result = train(dataset, cfg, out, resume=resume, progress=progress)
+    except (ValueError, RuntimeError) as exc:
+        raise ConfigError(str(exc)) from None
+    h = result.history
+    typer.echo(f"done: {len(h['epoch'])} epochs, final train {h['train_loss'][-1]:.4g} "
+               f"val {h['val_loss'][-1]:.4g}; best val {result.best_val_loss:.4g} at epoch "
+               f"{result.best_epoch} -> {result.best_checkpoint}" if h["epoch"] else "no epochs")
+
+
+@app.command("evaluate-density")
+@friendly_errors
+def evaluate_density_cmd(
+    model: Annotated[Path, typer.Option("--model", help="checkpoint (best.pt)")],
+    dataset: Annotated[Path, typer.Option("--dataset", help="data set file")],
+    out: Annotated[Path | None, typer.Option("--out", help="folder for the figure")] = None,
+    subset: Annotated[str, typer.Option("--subset", help=(
+        "auto (the checkpoint's test split when the data set is the one it was trained on, "
+        "else all) | test | all"))] = "auto",
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Mean percent density error per altitude at guidance start and at the last step."""
+    import numpy as np
+
+    from rhoguide.learning.dataset import open_dataset
+    from rhoguide.learning.evaluate import evaluate_density
+    from rhoguide.learning.model import load_checkpoint
+
+    if subset not in ("auto", "test", "all"):
+        raise ConfigError(f"--subset = {subset!r}: allowed auto, test, all")
+    net, meta = load_checkpoint(model)
+    ds = open_dataset(dataset)
+    sp = meta.get("split") or {}
+    same = bool(sp.get("dataset_id")) and sp.get("dataset_id") == ds.attrs.get("dataset_id")
+    cases = None
+    if subset == "test" or (subset == "auto" and same):
+        if not same:
+            raise ConfigError("--subset test: the checkpoint was not trained on this data set")
+        test_ids = np.asarray(sp.get("test_case_index", []), dtype=np.int64)
+        if test_ids.size == 0:
+            raise ConfigError("the checkpoint's training split left no test cases")
+        cases = np.flatnonzero(np.isin(ds["case_index"].values, test_ids))
+    ev = evaluate_density(net, ds, cases=cases, out_dir=out)
+    d = ev.to_dict()
+    d["subset"] = "test" if cases is not None else "all"
+    d["model"] = str(model)
+    d["dataset"] = str(dataset)
+    if as_json:
+        emit_json(d)
+        return
+    typer.echo(f"{d['n_cases']} cases ({d['subset']}); mean % error |rho_hat/rho - 1|")
+    irr = d["irreducible_at_guidance_start_pct"]
+    typer.echo(f"{'alt km':>7} {'guid.start':>10} {'ideal':>8} {'end':>8}")
+    for j, h in enumerate(d["altitude_km"]):
+        ideal = f"{irr[j]:8.3f}" if irr is not None else f"{'-':>8}"
+        typer.echo(f"{h:7.0f} {d['at_guidance_start_pct'][j]:10.3f} {ideal} "
+                   f"{d['at_end_pct'][j]:8.3f}")
+    if ev.figure:
+        typer.echo(f"figure: {ev.figure}")

@@ -1,0 +1,37 @@
+"""Training presets.
+
+``paper``: the paper's network and schedule (s. II, IV.C): 2 x 256 LSTM, dropout 0.2, 500 epochs,
+batch 128, 4000 train / 1000 validation cases. On this 2-core CPU that is ~60 s per epoch
+(~8 h; DESIGN s.5): meant for a GPU.
+
+``quick``: fits data + training + evaluation in a few minutes on 2 CPU cores. Scaled down:
+hidden 256 -> 64 (~7x cheaper per step, DESIGN s.5), 2 layers kept (the paper's mean +
+perturbation split), epochs 500 -> 40, split 4000/1000 -> 800/200 (a quick campaign of
+~1000-1200 cases), batch 128 -> 32 (4x more optimiser iterations per epoch for the small
+training split: 25 per epoch, 1000 in all, so lr decays to lr0/2), lr0 and decay as in the paper.
+See ``benchmarks/bench_lstm.py`` for the measured epoch times.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from rhoguide.learning.train import TrainConfig
+
+PRESETS: dict[str, TrainConfig] = {
+    "paper": TrainConfig(
+        epochs=500, batch_size=128, lr0=1e-3, decay=1e-3, hidden=256, layers=2, dropout=0.2,
+        n_train=4000, n_val=1000,
+    ),
+    "quick": TrainConfig(
+        epochs=40, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2, dropout=0.2,
+        n_train=800, n_val=200,
+    ),
+}
+
+
+def get_preset(name: str, **overrides: object) -> TrainConfig:
+    """A preset with fields overridden (``None`` values are ignored)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
+    return replace(PRESETS[name], **{k: v for k, v in overrides.items() if v is not None})
