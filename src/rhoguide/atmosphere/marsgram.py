@@ -128,7 +128,7 @@ class MarsGramProfiles(Sequence[AtmosphereTable]):
             )
         return j
 
-    def __getitem__(self, i):  # type: ignore[override]
+    def __getitem__(self, i: int | slice) -> AtmosphereTable | list[AtmosphereTable]:  # type: ignore[override]
         if isinstance(i, slice):
             return [self._load(j) for j in range(*i.indices(len(self)))]
         return self._load(self._index(i))
