@@ -12,10 +12,13 @@ from rhoguide.cli import app
 from rhoguide.cli._common import emit_json, friendly_errors, parse_gamma0
 from rhoguide.errors import ConfigError
 
-#: Ground-track point at which the built-in atmosphere is evaluated: the middle of the
-#: reference mission's track (entry 45 N 90 E, target 47.2 N 101 E).
-TRACK_LATITUDE_DEG = 46.0
-TRACK_LONGITUDE_DEG = 95.5
+def _site() -> tuple[float, float]:
+    """Where truth atmospheres are realised: the middle of the mission's track, exactly as the
+    campaigns do (``rhoguide.campaign.runner.truth_site``)."""
+    from rhoguide.campaign.runner import truth_site
+    from rhoguide.mission import Mission
+
+    return truth_site(Mission())
 
 
 def nominal_truth(dispersions: str = "paper"):
@@ -27,7 +30,6 @@ def nominal_truth(dispersions: str = "paper"):
     from rhoguide.atmosphere import MarsAtmosphere, load_marsgram
     from rhoguide.atmosphere.base import AtmosphereTable
     from rhoguide.campaign.dispersions import parse_dispersions
-    from rhoguide.constants import DEG
 
     spec = parse_dispersions(dispersions)
     if spec.kind == "gram":
@@ -37,8 +39,7 @@ def nominal_truth(dispersions: str = "paper"):
                                t.sound_speed)
     return MarsAtmosphere(
         dust=float(np.mean(spec.dust)), wave_offset=float(np.mean(spec.wave_offset)),
-        seed=1, rpscale=0.0, latitude=TRACK_LATITUDE_DEG * DEG,
-        longitude=TRACK_LONGITUDE_DEG * DEG,
+        seed=1, rpscale=0.0, latitude=_site()[0], longitude=_site()[1],
     ).table()
 
 
@@ -46,7 +47,6 @@ def resolve_truth(atmosphere: str, seed: int | None, case: int):
     """Truth table and a description for ``--atmosphere`` (exponential | mars | gram:PATH)."""
     from rhoguide.atmosphere import ExponentialAtmosphere, load_marsgram
     from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
-    from rhoguide.constants import DEG
 
     if atmosphere == "exponential":
         return ExponentialAtmosphere().table(), {"atmosphere": "exponential"}
@@ -54,8 +54,7 @@ def resolve_truth(atmosphere: str, seed: int | None, case: int):
         if seed is None:
             return nominal_truth("paper"), {"atmosphere": "mars", "dispersions": "nominal"}
         params = draw(DispersionSpec.paper(), seed, case)
-        table = truth_table(params, DispersionSpec.paper(), TRACK_LATITUDE_DEG * DEG,
-                            TRACK_LONGITUDE_DEG * DEG)
+        table = truth_table(params, DispersionSpec.paper(), *_site())
         return table, {"atmosphere": "mars", "dispersions": "paper", "seed": seed,
                        "case": case, "dust": params.dust, "wave_offset": params.wave_offset,
                        "atmosphere_seed": params.atmosphere_seed, "rpscale": params.rpscale}
