@@ -30,6 +30,7 @@ from rhoguide.campaign.runner import (
     result_to_dataset,
     run_campaign,
     run_chunk,
+    truth_site,
 )
 from rhoguide.campaign.storage import check_resume, finished_chunks, merge, write_shard
 
@@ -55,6 +56,7 @@ __all__ = [
     "result_to_dataset",
     "run_campaign",
     "run_chunk",
+    "truth_site",
     "truth_table",
     "write_shard",
 ]

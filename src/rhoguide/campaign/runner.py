@@ -43,6 +43,7 @@ __all__ = [
     "result_to_dataset",
     "run_campaign",
     "run_chunk",
+    "truth_site",
 ]
 
 #: LSTM target grid, 4..80 km every 2 km [m] (DESIGN s.5).
@@ -99,14 +100,9 @@ def _config_class(kind: str) -> Any:
         from rhoguide.vehicle import Vehicle
 
         return Vehicle
-    try:  # the guidance package is written alongside; take its config class when present
-        import rhoguide.guidance as g
-    except ImportError:
-        return None
-    for name in ("GuidanceConfig", "FNPEGConfig", "FNPEGSettings", "GuidanceSettings"):
-        if hasattr(g, name):
-            return getattr(g, name)
-    return None
+    from rhoguide.guidance.fnpeg import GuidanceConfig
+
+    return GuidanceConfig
 
 
 @dataclass(frozen=True)
@@ -266,9 +262,14 @@ def _status_attrs() -> dict[str, Any]:
 
 def result_to_dataset(params: Sequence[CaseParams], result: Any,
                       tables: Sequence[Any] | None = None, record: bool = False,
-                      status_attrs: Mapping[str, Any] | None = None) -> xr.Dataset:
+                      status_attrs: Mapping[str, Any] | None = None, measured: bool = False
+                      ) -> xr.Dataset:
     """Per-case Dataset (campaign results schema of docs/architecture.md) from a
-    ``SimulationResult`` of the cases ``params`` (same order)."""
+    ``SimulationResult`` of the cases ``params`` (same order).
+
+    With ``record``: ``features`` (noiseless), ``length``, ``guidance_start``,
+    ``truth_density`` (from ``tables``) and ``min_altitude_m``; with ``measured`` also
+    ``features_measured`` (what the estimator saw, noise included)."""
     ds = params_dataset(params)
     ds["status"] = ("case", np.asarray(result.status).astype(np.int8))
     ds["status"].attrs.update(status_attrs if status_attrs is not None else _status_attrs())
@@ -293,9 +294,9 @@ def result_to_dataset(params: Sequence[CaseParams], result: Any,
         length = np.asarray(result.length).astype(np.int32)
         steps = np.arange(np.asarray(result.features).shape[1])
         valid = steps[None, :] < length[:, None]
-        for name in ("features", "features_measured"):
+        for name in ("features", "features_measured") if measured else ("features",):
             x = getattr(result, name, None)
-            if x is None or (name == "features_measured" and x is result.features):
+            if x is None:
                 continue
             x = np.array(x, dtype=float)
             x[~valid] = np.nan
@@ -318,9 +319,14 @@ def result_to_dataset(params: Sequence[CaseParams], result: Any,
     return ds
 
 
-def _site(mission: Any) -> tuple[float, float]:
-    """Latitude, longitude [rad] at which the truth atmosphere is realised (entry point)."""
-    return float(mission.entry_latitude), float(mission.entry_longitude)
+def truth_site(mission: Any) -> tuple[float, float]:
+    """Latitude, longitude [rad] at which each case's truth atmosphere is realised: the
+    middle of the entry-to-target track (mean of the two end points; 46.1 N, 95.5 E for the
+    reference mission). Along the track the horizontal term of GRAM's correlation is small
+    (DESIGN s.3), so one column per case suffices."""
+    lat = 0.5 * (float(mission.entry_latitude) + float(mission.target_latitude))
+    lon = 0.5 * (float(mission.entry_longitude) + float(mission.target_longitude))
+    return lat, lon
 
 
 def run_chunk(task: ChunkTask) -> xr.Dataset:
@@ -332,7 +338,7 @@ def run_chunk(task: ChunkTask) -> xr.Dataset:
     cfg = task.config
     spec = cfg.spec
     params = task.params()
-    lat, lon = _site(cfg.mission)
+    lat, lon = truth_site(cfg.mission)
     tables = [truth_table(p, spec, lat, lon) for p in params]
     estimator = make_estimator(cfg.estimator, **dict(cfg.estimator_options))
     result = simulate(
@@ -344,7 +350,8 @@ def run_chunk(task: ChunkTask) -> xr.Dataset:
         settings=SimulationSettings(),
         record=cfg.save_dataset,
     )
-    ds = result_to_dataset(params, result, tables, record=cfg.save_dataset)
+    ds = result_to_dataset(params, result, tables, record=cfg.save_dataset,
+                           measured=cfg.noise)
     return _with_attrs(ds, cfg)
 
 

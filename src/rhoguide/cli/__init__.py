@@ -15,3 +15,4 @@ app = typer.Typer(
 # Command modules register themselves on ``app`` when imported (one line per module).
 from rhoguide.cli import _core  # noqa: E402,F401
 from rhoguide.cli import _learning  # noqa: E402,F401
+from rhoguide.cli import _campaign  # noqa: E402,F401
