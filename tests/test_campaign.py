@@ -11,6 +11,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -27,8 +28,8 @@ from rhoguide.campaign import (
     params_dataset,
     parse_dispersions,
     run_campaign,
+    storage,
 )
-from rhoguide.campaign import storage
 from rhoguide.errors import ConfigError
 
 FAKE_STATUS = {"flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "landed crashed"}
@@ -40,6 +41,8 @@ def fake_chunk(task) -> xr.Dataset:
     marker = Path(opts["marker_dir"])
     marker.mkdir(parents=True, exist_ok=True)
     (marker / f"chunk-{task.chunk:05d}-{uuid.uuid4().hex}").touch()
+    if opts.get("sleep"):
+        time.sleep(opts["sleep"])
     if task.chunk in opts.get("fail_chunks", ()):
         raise RuntimeError(f"injected failure in chunk {task.chunk}")
     params = task.params()
@@ -88,11 +91,11 @@ def test_draws_reproducible_by_seed_and_index_and_independent_of_chunking(tmp_pa
     assert draw(spec, 8, 0) != draw(spec, 7, 0)
     assert draw(spec, 7, 5) != draw(spec, 7, 6)
     # The draw touches no global RNG state.
-    np.random.seed(0)
-    a = np.random.random()
-    np.random.seed(0)
+    np.random.seed(0)  # noqa: NPY002 - checking the legacy global state is untouched
+    a = np.random.random()  # noqa: NPY002
+    np.random.seed(0)  # noqa: NPY002 - checking the legacy global state is untouched
     draw(spec, 7, 3)
-    assert np.random.random() == a
+    assert np.random.random() == a  # noqa: NPY002
 
 
 def test_paper_ranges_and_presets():
@@ -292,6 +295,44 @@ def test_backends_give_identical_results(tmp_path):
     assert _calls(tmp_path) == sorted(list(range(5)) * 3)  # each chunk once per backend
 
 
+def test_interrupt_local_pool_keeps_shards_and_resumes(tmp_path):
+    """SIGINT to a driver running 2 local workers: exit with the resume hint, keep finished
+    shards, leave no partial shard; the resumed run flies only the missing chunks."""
+    script = f"""
+import sys
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from pathlib import Path
+from test_campaign import _config, fake_chunk
+from rhoguide.campaign import run_campaign, CampaignInterrupted
+cfg = _config(Path({str(tmp_path)!r}), cases=24, chunk_size=2, sleep=0.1)
+try:
+    run_campaign(cfg, Path({str(tmp_path / "out")!r}), backend="local", workers=2,
+                 progress=False, chunk_fn=fake_chunk)
+except CampaignInterrupted as exc:
+    print(exc)
+    sys.exit(130)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    out = tmp_path / "out"
+    deadline = time.monotonic() + 30
+    while len(finished_chunks(out)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(2)  # SIGINT
+    stdout, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 130, stdout
+    assert "--resume" in stdout
+    done = finished_chunks(out)
+    assert 2 <= len(done) < 12
+    res = run_campaign(_config(tmp_path, cases=24, chunk_size=2, sleep=0.1), out,
+                       backend="serial", progress=False, resume=True, chunk_fn=fake_chunk)
+    np.testing.assert_array_equal(res.dataset["case_index"].values, np.arange(24))
+    calls = _calls(tmp_path)
+    # finished chunks ran once; chunks cut short by the interrupt may have started twice,
+    # but no chunk was *written* twice (write_shard refuses to overwrite)
+    assert all(calls.count(c) == 1 for c in done)
+    assert set(calls) == set(range(12))
+
+
 def test_bad_executor_arguments(tmp_path):
     cfg = _config(tmp_path, cases=2)
     for kw, match in (({"backend": "gpu"}, "--backend"), ({"workers": 0}, "--workers"),
@@ -317,3 +358,77 @@ def test_config_validation():
 
 if os.environ.get("RHOGUIDE_SKIP_SLOW"):  # pragma: no cover
     pytest.skip("slow campaign tests skipped", allow_module_level=True)
+
+
+# --------------------------------------------------------------------------- real simulation
+
+
+def test_real_chunk_schema_and_oracle_accuracy(tmp_path):
+    """4 real cases, paper dispersions, perfect density knowledge (oracle), with dataset."""
+    from rhoguide.campaign import TARGET_ALTITUDES
+
+    cfg = CampaignConfig(estimator="oracle", cases=4, chunk_size=2, seed=3, save_dataset=True)
+    res = run_campaign(cfg, tmp_path / "o", backend="serial", progress=False)
+    ds = res.dataset
+    assert ds.sizes["case"] == 4 and ds.sizes["feature"] == 10
+    assert ds["truth_density"].shape == (4, len(TARGET_ALTITUDES))
+    assert (ds["status"].values == 0).all()
+    # DESIGN s.4: with perfect density the paper's dispersions stay feasible, p99 ~0.19 km;
+    # 1 km leaves room for 4 draws while catching any real breakage (exponential: ~13 km).
+    assert ds["miss_m"].max() < 1000.0
+    length = ds["length"].values
+    feats = ds["features"].values
+    for i in range(4):
+        assert np.isfinite(feats[i, : length[i]]).all()
+        assert np.isnan(feats[i, length[i]:]).all()
+    assert (ds["min_altitude_m"] <= ds["final_altitude_m"] + 1e-6).all()
+    assert "features_measured" not in ds  # no noise: identical to features, not stored
+    # the stored truth density is the case's truth table, re-realised from (seed, index)
+    from rhoguide.campaign import truth_site, truth_table
+
+    lat, lon = truth_site(cfg.mission)
+    t = truth_table(draw(cfg.spec, 3, 2), cfg.spec, lat, lon)
+    np.testing.assert_allclose(ds["truth_density"].values[2],
+                               t.state(TARGET_ALTITUDES).density, rtol=1e-12)
+
+
+def test_real_results_do_not_depend_on_chunk_size(tmp_path):
+    """A case flies the same whatever else shares its lock-step batch (noise on, so the
+    per-case noise streams are exercised too)."""
+    kw = {"estimator": "fading-memory", "cases": 4, "seed": 5, "noise": True}
+    a = run_campaign(CampaignConfig(chunk_size=1, **kw), tmp_path / "a", backend="serial",
+                     progress=False).dataset
+    b = run_campaign(CampaignConfig(chunk_size=4, **kw), tmp_path / "b", backend="serial",
+                     progress=False).dataset
+    xr.testing.assert_identical(a.drop_attrs(), b.drop_attrs())
+
+
+def test_cli_end_to_end(tmp_path):
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+
+    runner = CliRunner()
+    out = tmp_path / "c"
+    args = ["campaign", "--estimator", "exponential", "--cases", "3", "--chunk-size", "2",
+            "--backend", "serial", "--gamma0", "-15.7", "--out", str(out), "--json"]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)  # stdout holds exactly one JSON object
+    assert summary["cases"] == 3 and summary["chunks_run"] == 2
+    assert summary["gamma0_deg"] == pytest.approx(-15.7)
+    stored = json.loads((out / "config.json").read_text())
+    assert stored["gamma0"] == pytest.approx(np.deg2rad(-15.7))
+    assert (out / "cases.nc").exists() and (out / "summary.json").exists()
+    r2 = runner.invoke(app, [*args, "--resume"])
+    assert r2.exit_code == 0, r2.output
+    assert json.loads(r2.stdout)["chunks_run"] == 0
+    for bad, option in ((["--cases", "-2"], "--cases"), (["--estimator", "nope"], "--estimator"),
+                        (["--backend", "dask", "--scheduler", "nowhere"], "--scheduler"),
+                        (["--backend", "gpu"], "--backend")):
+        argv = ["campaign", "--estimator", "oracle", "--cases", "2", "--out",
+                str(tmp_path / "bad"), *bad]
+        rb = runner.invoke(app, argv)
+        assert rb.exit_code == 2, (bad, rb.output)
+        assert option in rb.stderr and "Traceback" not in rb.output
+        assert len(rb.stderr.strip().splitlines()) == 1

@@ -264,8 +264,15 @@ def _run_local(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset],
                 handle(task, ds)
         clean = True
     finally:
-        # On error or Ctrl-C: drop queued work, do not wait for running chunks.
+        # On error or Ctrl-C: drop queued work and stop the workers (their running chunks are
+        # lost; finished shards are already on disk).
+        if not clean:
+            procs = list(getattr(pool, "_processes", {}).values())
         pool.shutdown(wait=clean, cancel_futures=not clean)
+        if not clean:
+            for p in procs:
+                if p.is_alive():
+                    p.terminate()
         _restore_env(saved)
 
 
