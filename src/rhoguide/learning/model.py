@@ -146,6 +146,13 @@ class DensityLSTM(nn.Module):
             y = y.masked_fill(pad[:, :, None], float("nan"))
         return y
 
+    def predict(
+        self, x_raw: torch.Tensor | np.ndarray, lengths: torch.Tensor | np.ndarray | None = None
+    ) -> np.ndarray:
+        """``forward`` without autograd, as a float64 NumPy array (B, T, n_outputs)."""
+        with torch.inference_mode():
+            return self.forward(x_raw, lengths).cpu().numpy()
+
 
 # -- checkpoints --------------------------------------------------------------------------------
 def _atomic_torch_save(obj: Any, path: Path) -> None:

@@ -1,0 +1,316 @@
+"""rhoguide.learning: data sets, DensityLSTM, training, streaming inference, estimator, CLI.
+
+All on small synthetic data in the campaign ``--save-dataset`` schema
+(``rhoguide.learning.dataset.synthetic_cases``); the whole file runs in well under a minute
+on 2 cores.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rhoguide.learning.dataset import (
+    TARGET_ALTITUDES_M,
+    build_dataset,
+    extrapolate_below,
+    open_dataset,
+    pseudodensity,
+    save_dataset,
+    split,
+    synthetic_cases,
+)
+from rhoguide.learning.inference import NumpyLSTMStepper, TorchLSTMStepper
+from rhoguide.learning.model import DensityLSTM, load_checkpoint, save_checkpoint
+from rhoguide.learning.train import TrainConfig, _prepare, sequence_loss, train
+
+# A tiny network and schedule: the properties tested (determinism, resume, masking, loss going
+# down) do not depend on size.
+TINY = TrainConfig(epochs=3, batch_size=16, hidden=16, layers=2, dropout=0.2, n_train=64,
+                   n_val=16, seed=7, device="cpu")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # tiny networks: a second intra-op thread only adds synchronisation, and on a loaded
+    # 2-core machine its spin-waits made these tests 20x slower
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def cases():
+    return synthetic_cases(n_case=96, n_step=60, seed=0)
+
+
+@pytest.fixture(scope="module")
+def ds(cases):
+    return build_dataset(cases)
+
+
+def _model(ds, hidden=16, layers=2, seed=0) -> DensityLSTM:
+    torch.manual_seed(seed)
+    m = DensityLSTM(hidden=hidden, layers=layers)
+    m.fit_normalisation(ds["features"].values, ds["length"].values, ds["eta"].values)
+    return m.eval()
+
+
+# -- data sets ------------------------------------------------------------------------------------
+def test_targets_and_extrapolation(cases, ds):
+    assert TARGET_ALTITUDES_M.size == 39
+    assert TARGET_ALTITUDES_M[0] == 4e3 and TARGET_ALTITUDES_M[-1] == 80e3
+    eta_true = pseudodensity(cases["truth_density"].values)
+    hmin = cases["min_altitude_m"].values
+    above = TARGET_ALTITUDES_M[None, :] >= hmin[:, None]
+    # at and above the lowest altitude flown the targets are the truth exactly
+    np.testing.assert_array_equal(ds["eta"].values[above], eta_true[above])
+    # below: on the line through the two lowest flown grid points (exact arithmetic, 1e-12)
+    k = int(np.argmax(hmin))
+    j0 = int(np.searchsorted(TARGET_ALTITUDES_M, hmin[k]))
+    e = ds["eta"].values[k]
+    slope = (e[j0 + 1] - e[j0]) / 2e3
+    np.testing.assert_allclose(e[:j0], e[j0] + slope * (TARGET_ALTITUDES_M[:j0]
+                                                        - TARGET_ALTITUDES_M[j0]), atol=1e-12)
+    # a NaN min altitude leaves the row alone
+    out = extrapolate_below(eta_true[:2], np.array([np.nan, 0.0]))
+    np.testing.assert_array_equal(out, eta_true[:2])
+
+
+def test_noise_seeded_and_padding_kept(cases):
+    a = build_dataset(cases, noise=True, seed=3)
+    b = build_dataset(cases, noise=True, seed=3)
+    c = build_dataset(cases, noise=False)
+    np.testing.assert_array_equal(a["features"].values, b["features"].values)
+    valid = np.arange(60)[None, :] < cases["length"].values[:, None]
+    assert np.isnan(a["features"].values[~valid]).all()
+    d = a["features"].values[valid] - c["features"].values[valid]
+    # radius noise is 5 m 3-sigma: the sample std over ~5000 draws is within 10 % of 5/3 m
+    assert abs(d[:, 0].std() - 5.0 / 3.0) < 0.17
+    cfg = json.loads(a.attrs["config"])
+    assert cfg["noise"] and cfg["seed"] == 3 and "rhoguide_version" in a.attrs
+
+
+def test_save_open_and_split(ds, tmp_path):
+    pytest.importorskip("h5py")  # h5netcdf's writer backend
+    p = save_dataset(ds, tmp_path / "d" / "ds.nc")
+    back = open_dataset(p)
+    np.testing.assert_array_equal(back["eta"].values, ds["eta"].values)
+    np.testing.assert_array_equal(back["features"].values, ds["features"].values)
+    assert back.attrs["dataset_id"] == ds.attrs["dataset_id"]
+    assert not list(p.parent.glob("*.tmp"))
+    tr, va, te = split(ds, 50, 20, None, seed=1)
+    tr2, _, _ = split(ds, 50, 20, None, seed=1)
+    ids = [set(x["case_index"].values.tolist()) for x in (tr, va, te)]
+    assert (len(ids[0]), len(ids[1]), len(ids[2])) == (50, 20, 26)
+    assert not (ids[0] & ids[1]) and not (ids[0] & ids[2]) and not (ids[1] & ids[2])
+    np.testing.assert_array_equal(tr["case_index"].values, tr2["case_index"].values)
+    with pytest.raises(ValueError):
+        split(ds, 90, 20)
+
+
+# -- model, checkpoint ----------------------------------------------------------------------------
+def test_checkpoint_round_trip_in_fresh_process(ds, tmp_path):
+    m = _model(ds)
+    x = ds["features"].values[:4]
+    ref = m.predict(x)
+    path = save_checkpoint(tmp_path / "m.pt", m, {"note": "t"}, epoch=5,
+                           history={"train_loss": [1.0, 0.5]})
+    np.save(tmp_path / "x.npy", x)
+    code = (
+        "import sys, numpy as np\n"
+        "from rhoguide.learning.model import load_checkpoint\n"
+        "m, meta = load_checkpoint(sys.argv[1])\n"
+        "assert meta['epoch'] == 5 and meta['history']['train_loss'] == [1.0, 0.5]\n"
+        "assert meta['training_config'] == {'note': 't'} and meta['torch_version']\n"
+        "np.save(sys.argv[3], m.predict(np.load(sys.argv[2])))\n"
+    )
+    subprocess.run([sys.executable, "-c", code, str(path), str(tmp_path / "x.npy"),
+                    str(tmp_path / "y.npy")], check=True, timeout=60)
+    got = np.load(tmp_path / "y.npy")
+    # same weights, same float32 kernels on the same machine: identical in practice; 1e-6
+    # leaves room for thread-count-dependent summation order in a fresh process
+    valid = np.isfinite(ref)
+    np.testing.assert_allclose(got[valid], ref[valid], rtol=0, atol=1e-6)
+    m2, _ = load_checkpoint(path)
+    for k, v in m.state_dict().items():
+        assert torch.equal(v, m2.state_dict()[k]), k
+
+
+# -- streaming inference --------------------------------------------------------------------------
+@pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-5), (np.float32, 1e-4)])
+def test_numpy_stepper_matches_full_sequence(ds, dtype, tol):
+    # float64: the only difference from the float32 torch forward is torch's own rounding,
+    # measured ~1e-6 in eta over 60 steps (DESIGN s.5: 3e-6 over 300) -> 1e-5.
+    # float32: both sides round, errors accumulate along the sequence -> 1e-4.
+    m = _model(ds, hidden=32)
+    n = 6
+    x = ds["features"].values[:n]
+    lengths = ds["length"].values[:n]
+    full = m.predict(x, lengths)  # (n, T, 39), NaN past each length
+    for stepper in (NumpyLSTMStepper(m, dtype=dtype), TorchLSTMStepper(m)):
+        stepper.reset(n)
+        got = np.full_like(full, np.nan)
+        for t in range(x.shape[1]):
+            active = t < lengths
+            eta = stepper.step(np.nan_to_num(x[:, t]), active)
+            got[active, t] = eta[active]
+            if t > 0:  # rows out of flight keep their last output
+                done = ~active & (t - 1 < lengths)
+                np.testing.assert_array_equal(eta[done], got[done, t - 1])
+        ok = np.isfinite(full)
+        np.testing.assert_allclose(got[ok], full[ok], rtol=0, atol=tol)
+
+
+# -- training -------------------------------------------------------------------------------------
+def test_masking_ignores_padded_steps(ds):
+    m = _model(ds)
+    data = _prepare(m, ds.isel(case=slice(0, 8)), torch.device("cpu"))
+    t_max = int(data.lengths.max())
+    x = data.x[:, :t_max].clone()
+    pad = torch.arange(t_max)[None, :] >= data.lengths[:, None]
+    assert pad.any()
+
+    def loss_of(inp: torch.Tensor) -> float:
+        with torch.no_grad():
+            return float(sequence_loss(m.normalised_forward(inp), data.y, data.lengths))
+
+    x2 = x.clone()
+    x2[pad] = torch.randn(int(pad.sum()), x.shape[2]) * 1e3
+    # causal network: valid outputs do not see padded inputs; bit-identical expected
+    assert loss_of(x) == loss_of(x2)
+    # and changing a valid step does change it
+    x3 = x.clone()
+    x3[0, 0] += 1.0
+    assert loss_of(x3) != loss_of(x)
+
+
+def test_training_reproducible_and_resume_exact(ds, tmp_path):
+    a = train(ds, TINY, tmp_path / "a", progress=False)
+    b = train(ds, TINY, tmp_path / "b", progress=False)
+    # fixed seed on CPU, deterministic algorithms: bit-identical losses
+    assert a.history["train_loss"] == b.history["train_loss"]
+    assert a.history["val_loss"] == b.history["val_loss"]
+    train(ds, replace(TINY, epochs=1), tmp_path / "c", progress=False)
+    c = train(ds, TINY, tmp_path / "c", resume=True, progress=False)
+    assert c.history["epoch"] == [1, 2, 3]
+    # model, optimizer, scheduler and RNG states restored: the same numbers as uninterrupted
+    assert c.history["train_loss"] == a.history["train_loss"]
+    assert c.history["val_loss"] == a.history["val_loss"]
+    for p in ("last.pt", "best.pt", "history.json", "loss.png"):
+        assert (tmp_path / "a" / p).exists(), p
+    _, meta = load_checkpoint(a.best_checkpoint)
+    assert meta["split"]["test_case_index"] and meta["training_config"]["hidden"] == 16
+
+
+def test_short_training_reduces_loss(ds, tmp_path):
+    cfg = replace(TINY, epochs=30, batch_size=8, hidden=32, lr0=1e-2, dropout=0.0, n_train=80,
+                  n_val=16)
+    r = train(ds, cfg, tmp_path, progress=False)
+    # normalised targets start at loss ~1 (unit variance). The synthetic profiles are a
+    # 2-parameter family; this run was measured to reach 0.26 from 1.12 (1.5 s), so requiring
+    # less than half the first epoch's loss (and < 0.5 absolute) leaves a 2x margin.
+    assert r.history["val_loss"][-1] < 0.5 * r.history["val_loss"][0]
+    assert r.history["val_loss"][-1] < 0.5
+    assert r.history["train_loss"][-1] < 0.5 * r.history["train_loss"][0]
+
+
+# -- estimator, evaluation, CLI -------------------------------------------------------------------
+def test_estimator_density(ds):
+    from rhoguide.atmosphere.base import ONBOARD_GRID
+    from rhoguide.estimators import make_estimator
+    from rhoguide.estimators.base import EstimatorContext
+    from rhoguide.learning.estimator import LSTMEstimator, eta_to_log_density
+
+    m = _model(ds)
+    est = LSTMEstimator(model=m)
+    assert est.name == "lstm"
+    n = 5
+    est.reset(n, EstimatorContext(vehicle=None))  # type: ignore[arg-type]
+    x = ds["features"].values[:n]
+    for t in range(20):
+        active = np.arange(n) != 2 if t >= 10 else np.ones(n, bool)
+        est.update(x[:, t], active)
+    d = est.density()
+    assert d.grid == ONBOARD_GRID and d.log_density.shape == (n, ONBOARD_GRID.count)
+    rho = np.exp(d.log_density)
+    assert np.isfinite(rho).all() and (rho > 0).all()
+    # monotone-ish: density falls with altitude across the grid (allowing small wiggles from
+    # an untrained network) and strictly over 10 km spans
+    assert (np.diff(d.log_density, axis=1) < 0).mean() > 0.9
+    assert (d.log_density[:, ::20][:, 1:] < d.log_density[:, ::20][:, :-1]).all()
+    # on the target altitudes it reproduces 10^(-eta^2); above 80 km log-linear
+    g = ONBOARD_GRID.values
+    j = np.searchsorted(g, TARGET_ALTITUDES_M)
+    np.testing.assert_allclose(d.log_density[:, j], -(est.eta**2) * np.log(10), rtol=1e-12)
+    top = d.log_density[:, g >= 80e3]
+    np.testing.assert_allclose(np.diff(top, 2, axis=1), 0.0, atol=1e-9)
+    np.testing.assert_allclose(eta_to_log_density(est.eta), d.log_density)
+    assert d.lift_scale.shape == (n,) and (d.drag_scale == 1).all()
+    with pytest.raises(FileNotFoundError, match="checkpoint"):
+        LSTMEstimator(checkpoint="/nonexistent/x.pt")
+    assert isinstance(make_estimator("lstm", model=m), LSTMEstimator)
+
+
+def test_evaluate_density(ds, tmp_path):
+    from rhoguide.learning.evaluate import evaluate_density
+
+    m = _model(ds)
+    ev = evaluate_density(m, ds, cases=np.arange(20), out_dir=tmp_path, irreducible_samples=500)
+    assert ev.error_pct.shape == (ds.sizes["step"], 39)
+    assert ev.at_guidance_start_pct.shape == (39,) and np.isfinite(ev.at_end_pct).all()
+    assert (ev.count[0] == 20) and ev.figure is not None and ev.figure.exists()
+    d = json.loads(ev.to_json())
+    assert len(d["at_guidance_start_pct"]) == 39
+    if ev.irreducible_pct is not None:  # rhoguide.atmosphere provides the ideal predictor
+        assert (ev.irreducible_pct >= 0).all()
+
+
+def test_cli_dataset_train_evaluate(cases, tmp_path):
+    pytest.importorskip("h5py")
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+
+    camp = tmp_path / "camp"
+    camp.mkdir()
+    cases.to_netcdf(camp / "cases.nc", engine="h5netcdf")
+    run = CliRunner().invoke
+    r = run(app, ["dataset", "--from-campaign", str(camp), "--noise"])
+    assert r.exit_code == 0, r.output
+    dpath = camp / "dataset_noise.nc"
+    r = run(app, ["train", "--dataset", str(dpath), "--epochs", "1", "--n-train", "48",
+                  "--n-val", "16", "--device", "cpu", "--out", str(tmp_path / "run"),
+                  "--no-progress"])
+    assert r.exit_code == 0, r.output
+    r = run(app, ["evaluate-density", "--model", str(tmp_path / "run" / "best.pt"),
+                  "--dataset", str(dpath), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output.strip().splitlines()[-1])
+    assert d["subset"] == "test" and d["n_cases"] == 96 - 48 - 16
+    r = run(app, ["train", "--dataset", str(dpath), "--preset", "nope"])
+    assert r.exit_code == 2
+
+
+def test_cli_help_does_not_import_torch():
+    code = ("import sys; from rhoguide.cli import app; "
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=60)
+    assert out.stdout.strip() == "False"
+
+
+def test_paths_are_in_package():
+    from rhoguide.learning.estimator import DEFAULT_CHECKPOINT
+
+    assert DEFAULT_CHECKPOINT.name == "lstm_quick.pt"
+    assert DEFAULT_CHECKPOINT.parent == Path(__file__).resolve().parents[1] / "src" / \
+        "rhoguide" / "data"
