@@ -269,8 +269,8 @@ def batch_misses(draws):
 
 
 def test_oracle_lands_every_paper_draw(batch_misses) -> None:
-    """Paper dispersions, seeds 1..20 (case 0), one batch. Measured: mean 0.105 km, max
-    0.181 km. Bound 1 km on every case (brief; DESIGN s.4 prototype: p99 0.19 km)."""
+    """Paper dispersions, seeds 1..20 (case 0), one batch. Measured: mean 0.111 km, max
+    0.204 km. Bound 1 km on every case (brief; DESIGN s.4 prototype: p99 0.19 km)."""
     miss = batch_misses["oracle"]
     assert miss.shape == (20,)
     assert np.all(miss < 1e3), miss
@@ -279,7 +279,7 @@ def test_oracle_lands_every_paper_draw(batch_misses) -> None:
 def test_exponential_misses_by_km_and_fading_memory_does_better(batch_misses) -> None:
     """DESIGN s.4: the exponential model's bias gives ~10-14 km; the fading-memory filter
     (beta 0.9) corrects much of it. Measured on the same 20 draws: exponential mean 12.3 km
-    (10.2 .. 14.9), fading memory mean 1.35 km (0.09 .. 3.96). Asserted: every exponential
+    (10.2 .. 14.9), fading memory mean 1.35 km (0.08 .. 3.97). Asserted: every exponential
     miss in 5..20 km with mean 8..16 km; fading memory better on every draw and its mean
     below half the exponential's."""
     exp_, fm = batch_misses["exponential"], batch_misses["fading-memory"]
@@ -292,7 +292,7 @@ def test_exponential_misses_by_km_and_fading_memory_does_better(batch_misses) ->
 
 def test_rotation_aware_predictor_lands_oracle(nominal) -> None:
     """GuidanceConfig(rotation=True) with the oracle through the nominal atmosphere.
-    Measured: 0.168 km miss (range-to-go -4 m, crossrange 167 m), first sigma0 104 deg.
+    Measured: 0.164 km miss (range-to-go -4 m, crossrange 164 m), first sigma0 104 deg.
     Bound 0.5 km (brief)."""
     truth, _ = nominal
     res = simulate(MISSION, VEHICLE, GuidanceConfig(rotation=True), [truth], OracleEstimator())
