@@ -354,6 +354,12 @@ def test_config_validation():
     assert CampaignConfig(estimator="x", cases=1, vehicle={"mass": 1e4}).vehicle.mass == 1e4
     with pytest.raises(ConfigError, match="allowed fields"):
         CampaignConfig(estimator="x", cases=1, vehicle={"bogus": 1})
+    # the stored (resolved) config rebuilds the same campaign
+    full = CampaignConfig(estimator="x", cases=3, seed=4, dispersions="uniform:dust=1..2",
+                          gamma0=np.deg2rad(-15.5), noise=True, estimator_options={"a": 1})
+    again = CampaignConfig.from_dict(json.loads(json.dumps(full.to_dict())))
+    assert again.to_dict() == full.to_dict()
+    assert again.mission == full.mission and again.guidance == full.guidance
 
 
 if os.environ.get("RHOGUIDE_SKIP_SLOW"):  # pragma: no cover

@@ -188,6 +188,24 @@ class CampaignConfig:
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
 
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CampaignConfig:
+        """Rebuild a config from :meth:`to_dict` output (e.g. a stored ``config.json``)."""
+        d = {k: v for k, v in d.items() if k != "rhoguide_version"}
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"campaign config: unknown fields {unknown}; allowed {sorted(names)}")
+        return cls(**d)
+
+    @classmethod
+    def load(cls, out_dir: str | Path) -> CampaignConfig:
+        """The config stored in a campaign directory."""
+        stored = storage.read_config(Path(out_dir))
+        if stored is None:
+            raise FileNotFoundError(f"{out_dir} holds no {storage.CONFIG_FILE}")
+        return cls.from_dict(stored)
+
 
 @dataclass(frozen=True)
 class ChunkTask:
