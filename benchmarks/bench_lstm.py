@@ -48,9 +48,10 @@ def bench_step(n: int, hidden: int, steps: int) -> dict[str, float]:
     return out
 
 
-def bench_epoch(preset: str, seq_len: int, batches: int, device: str) -> float:
+def bench_epoch(preset: str, seq_len: int, batches: int, device: str, threads: int) -> float:
     cfg = PRESETS[preset]
     dev = torch.device(device)
+    torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = DensityLSTM(hidden=cfg.hidden, layers=cfg.layers, dropout=cfg.dropout).to(dev)
     model.train()
@@ -103,10 +104,12 @@ def main() -> None:
     if not a.skip_train:
         print(f"\ntraining, s per 4000-case epoch at sequence length {a.seq_len} "
               f"(extrapolated from {a.train_batches} batches)")
-        for preset in ("quick", "paper"):
+        threads0 = torch.get_num_threads()
+        for preset, threads in (("quick", 1), ("quick", threads0), ("paper", threads0)):
             c = PRESETS[preset]
-            s = bench_epoch(preset, a.seq_len, a.train_batches, a.device)
-            print(f"{preset:>6}: hidden {c.hidden} x{c.layers}, batch {c.batch_size}: "
+            s = bench_epoch(preset, a.seq_len, a.train_batches, a.device, threads)
+            print(f"{preset:>6}: hidden {c.hidden} x{c.layers}, batch {c.batch_size}, "
+                  f"{threads} thread(s): "
                   f"{s:8.2f} s/epoch  ({s * c.epochs / 60:.1f} min for {c.epochs} epochs "
                   f"of 4000; {s * c.epochs * c.n_train / 4000 / 60:.1f} min at n_train "
                   f"{c.n_train})")

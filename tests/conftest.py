@@ -1,4 +1,4 @@
-"""Shared test fixtures. Tests that need ../shared (real MarsGRAM output) skip cleanly without it."""
+"""Shared test fixtures; tests that need ../shared (real MarsGRAM output) skip without it."""
 
 from __future__ import annotations
 

@@ -185,6 +185,5 @@ def test_wrap_angle_range() -> None:
     np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-14)
 
 
-@pytest.mark.xfail(strict=True, reason="wrap_angle returns [-pi, pi), docstring says (-pi, pi]")
 def test_wrap_angle_documented_endpoint() -> None:
     assert wrap_angle(np.pi) == np.pi

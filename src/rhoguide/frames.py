@@ -57,4 +57,4 @@ def great_circle(lon1, lat1, lon2, lat2) -> tuple[np.ndarray, np.ndarray]:
 
 def wrap_angle(a):
     """Wrap to (-pi, pi]."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+    return np.pi - (np.pi - np.asarray(a)) % (2.0 * np.pi)

@@ -27,8 +27,11 @@ from rhoguide.dynamics.eom import interp_log
 
 #: Return value of a prediction that left the atmosphere (skip-out): a huge overshoot.
 SKIP_Z = -1.0
-#: Return value of a prediction that hit the ground before reaching ef: a huge undershoot.
-GROUND_Z = 1.0
+#: A prediction that hits the ground before reaching ef returns the range still to go at the
+#: ground (an undershoot) plus this offset. Zero keeps z(sigma0) continuous across the
+#: transition between trajectories that reach ef just above the ground and those that hit it,
+#: so the corrector keeps a useful slope (a constant would give dz/dsigma0 = 0).
+GROUND_Z = 0.0
 
 
 @njit(cache=True)
@@ -151,7 +154,7 @@ def predict_rotating(sig0, sgn, y0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_dra
         if y[0] > rmax and y[4] > 0.0:
             return SKIP_Z
         if y[0] < 1.0:
-            return GROUND_Z
+            break
     lon, lat, psi = y[1], y[2], y[5]
     dlon = lon_t - lon
     hv = (math.sin(0.5 * (lat_t - lat)) ** 2
@@ -160,7 +163,8 @@ def predict_rotating(sig0, sgn, y0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_dra
     az = math.atan2(math.sin(dlon) * math.cos(lat_t),
                     math.cos(lat) * math.sin(lat_t) - math.sin(lat) * math.cos(lat_t)
                     * math.cos(dlon))
-    return ang * math.cos(az - psi)
+    z = ang * math.cos(az - psi)
+    return GROUND_Z + z if y[0] < 1.0 else z
 
 
 @njit(cache=True)
