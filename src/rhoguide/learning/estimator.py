@@ -132,22 +132,10 @@ class LSTMEstimator(Estimator):
 
 
 def _register() -> None:
-    """Register with ``rhoguide.estimators`` when that package offers a registry."""
-    try:
-        import rhoguide.estimators as est
-    except ImportError:
-        return
-    for fn_name in ("register_estimator", "register"):
-        fn = getattr(est, fn_name, None)
-        if callable(fn):
-            try:
-                fn(LSTMEstimator)
-            except TypeError:
-                fn("lstm", LSTMEstimator)
-            return
-    registry = getattr(est, "ESTIMATORS", None) or getattr(est, "REGISTRY", None)
-    if isinstance(registry, dict):
-        registry["lstm"] = LSTMEstimator
+    """Register as ``make_estimator("lstm", checkpoint=..., backend=...)``."""
+    from rhoguide.estimators.registry import register
+
+    register(LSTMEstimator.name, LSTMEstimator)
 
 
 _register()

@@ -6,10 +6,15 @@ batch 128, 4000 train / 1000 validation cases. On this 2-core CPU that is ~60 s 
 
 ``quick``: fits data + training + evaluation in a few minutes on 2 CPU cores. Scaled down:
 hidden 256 -> 64 (~7x cheaper per step, DESIGN s.5), 2 layers kept (the paper's mean +
-perturbation split), epochs 500 -> 40, split 4000/1000 -> 800/200 (a quick campaign of
-~1000-1200 cases), batch 128 -> 32 (4x more optimiser iterations per epoch for the small
-training split: 25 per epoch, 1000 in all, so lr decays to lr0/2), lr0 and decay as in the paper.
-See ``benchmarks/bench_lstm.py`` for the measured epoch times.
+perturbation split; 2 x 64 costs 1.5 s per epoch, cheap enough), epochs 500 -> 60,
+split 4000/1000 -> 800/200 (a quick campaign of ~1000-1200 cases), batch 128 -> 32 (4x more
+optimiser iterations per epoch for the small training split: 25 per epoch, 1500 in all, so lr
+decays to lr0/2.5), lr0, decay, dropout and clipping as in the paper, 1 torch thread.
+Measured (synthetic data in the campaign schema, 1100 cases of 120-140 steps, noise on, this
+2-core machine while other jobs ran, load ~4.5): 1.55 s per epoch, 96 s for 60 epochs, val loss
+1.02 -> 0.114 and still falling; evaluation of the 100 test cases 2 s. With 2 torch threads on
+the same loaded machine an epoch took 15-38 s (spin-waiting threads), hence ``num_threads=1``.
+See ``benchmarks/bench_lstm.py`` for the per-epoch times at 4000 cases.
 """
 
 from __future__ import annotations
@@ -24,8 +29,8 @@ PRESETS: dict[str, TrainConfig] = {
         n_train=4000, n_val=1000,
     ),
     "quick": TrainConfig(
-        epochs=40, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2, dropout=0.2,
-        n_train=800, n_val=200,
+        epochs=60, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2, dropout=0.2,
+        n_train=800, n_val=200, num_threads=1,
     ),
 }
 

@@ -46,6 +46,9 @@ class TrainConfig:
     dropout: float = 0.2
     n_train: int = 4000
     n_val: int = 1000
+    #: torch intra-op CPU threads during training (None: leave torch's setting). On a
+    #: loaded 2-core machine 2 threads were measured 8-20x slower than 1 for hidden 64.
+    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.device not in ("auto", "cpu", "cuda"):
@@ -55,6 +58,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.n_val < 1:
             raise ValueError(f"n_val must be >= 1, got {self.n_val}")
+        if self.num_threads is not None and self.num_threads < 1:
+            raise ValueError(f"num_threads must be >= 1 or None, got {self.num_threads}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
 
@@ -149,7 +154,10 @@ def evaluate_loss(model: DensityLSTM, data: _Split, batch_size: int = 256) -> fl
 
 
 @contextlib.contextmanager
-def _deterministic() -> Iterator[None]:
+def _deterministic(num_threads: int | None = None) -> Iterator[None]:
+    prev_threads = torch.get_num_threads()
+    if num_threads:
+        torch.set_num_threads(num_threads)
     prev = torch.are_deterministic_algorithms_enabled()
     prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()
     os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
@@ -158,6 +166,7 @@ def _deterministic() -> Iterator[None]:
         yield
     finally:
         torch.use_deterministic_algorithms(prev, warn_only=prev_warn)
+        torch.set_num_threads(prev_threads)
 
 
 def _rng_state(gen: torch.Generator) -> dict[str, Any]:
@@ -239,7 +248,7 @@ def train(
     tr, va, te = split(ds, config.n_train, config.n_val, None, config.seed)
     device = resolve_device(config.device)
 
-    with _deterministic():
+    with _deterministic(config.num_threads):
         torch.manual_seed(config.seed)
         gen = torch.Generator().manual_seed(config.seed)
         model = DensityLSTM(
