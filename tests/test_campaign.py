@@ -41,8 +41,9 @@ def fake_chunk(task) -> xr.Dataset:
     marker = Path(opts["marker_dir"])
     marker.mkdir(parents=True, exist_ok=True)
     (marker / f"chunk-{task.chunk:05d}-{uuid.uuid4().hex}").touch()
-    if opts.get("sleep"):
-        time.sleep(opts["sleep"])
+    # a slow chunk for the interrupt test; from the environment, not the config, so that the
+    # resumed run (same config) is fast
+    time.sleep(float(os.environ.get("RHOGUIDE_TEST_CHUNK_SLEEP", "0")))
     if task.chunk in opts.get("fail_chunks", ()):
         raise RuntimeError(f"injected failure in chunk {task.chunk}")
     params = task.params()
@@ -304,7 +305,7 @@ sys.path.insert(0, {str(Path(__file__).parent)!r})
 from pathlib import Path
 from test_campaign import _config, fake_chunk
 from rhoguide.campaign import run_campaign, CampaignInterrupted
-cfg = _config(Path({str(tmp_path)!r}), cases=24, chunk_size=2, sleep=0.1)
+cfg = _config(Path({str(tmp_path)!r}), cases=40, chunk_size=2)
 try:
     run_campaign(cfg, Path({str(tmp_path / "out")!r}), backend="local", workers=2,
                  progress=False, chunk_fn=fake_chunk)
@@ -312,7 +313,9 @@ except CampaignInterrupted as exc:
     print(exc)
     sys.exit(130)
 """
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    env = {**os.environ, "RHOGUIDE_TEST_CHUNK_SLEEP": "0.25"}  # 20 chunks: >= 2 s of work
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                            env=env)
     out = tmp_path / "out"
     deadline = time.monotonic() + 30
     while len(finished_chunks(out)) < 2 and time.monotonic() < deadline:
@@ -322,15 +325,15 @@ except CampaignInterrupted as exc:
     assert proc.returncode == 130, stdout
     assert "--resume" in stdout
     done = finished_chunks(out)
-    assert 2 <= len(done) < 12
-    res = run_campaign(_config(tmp_path, cases=24, chunk_size=2, sleep=0.1), out,
+    assert 2 <= len(done) < 20
+    res = run_campaign(_config(tmp_path, cases=40, chunk_size=2), out,
                        backend="serial", progress=False, resume=True, chunk_fn=fake_chunk)
-    np.testing.assert_array_equal(res.dataset["case_index"].values, np.arange(24))
+    np.testing.assert_array_equal(res.dataset["case_index"].values, np.arange(40))
     calls = _calls(tmp_path)
     # finished chunks ran once; chunks cut short by the interrupt may have started twice,
     # but no chunk was *written* twice (write_shard refuses to overwrite)
     assert all(calls.count(c) == 1 for c in done)
-    assert set(calls) == set(range(12))
+    assert set(calls) == set(range(20))
 
 
 def test_bad_executor_arguments(tmp_path):
@@ -361,9 +364,6 @@ def test_config_validation():
     assert again.to_dict() == full.to_dict()
     assert again.mission == full.mission and again.guidance == full.guidance
 
-
-if os.environ.get("RHOGUIDE_SKIP_SLOW"):  # pragma: no cover
-    pytest.skip("slow campaign tests skipped", allow_module_level=True)
 
 
 # --------------------------------------------------------------------------- real simulation

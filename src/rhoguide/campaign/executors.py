@@ -120,6 +120,42 @@ def validate_scheduler_address(address: str) -> str:
     return address
 
 
+class _Interrupt:
+    """SIGINT -> a flag the driver loops check at safe points (a KeyboardInterrupt raised by
+    the default handler can land inside a weakref callback or __del__, where Python swallows
+    it). A second Ctrl-C raises KeyboardInterrupt at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: Any = None
+
+    def __enter__(self) -> _Interrupt:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: object) -> None:
+        import signal
+
+        if self.requested:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def check(self) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
 class _Progress:
     def __init__(self, total_cases: int, done_cases: int, enabled: bool) -> None:
         self._p = None
@@ -205,8 +241,9 @@ def execute(
         on_result(task, ds)
         finished.append(task.chunk)
         bar.advance(task.n_cases)
+        stop.check()
 
-    with _Progress(total, done_cases, progress) as bar:
+    with _Progress(total, done_cases, progress) as bar, _Interrupt() as stop:
         try:
             if not tasks:
                 return
@@ -214,7 +251,7 @@ def execute(
                 for t in tasks:
                     handle(t, _call(fn, t))
             elif backend == "local":
-                _run_local(tasks, fn, handle, n_workers)
+                _run_local(tasks, fn, handle, n_workers, stop)
             else:
                 _run_dask(tasks, fn, handle, n_workers, scheduler)
         except KeyboardInterrupt:
@@ -242,7 +279,8 @@ def _mp_context() -> mp.context.BaseContext:
 
 
 def _run_local(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset],
-               handle: Callable[[Any, xr.Dataset], None], workers: int) -> None:
+               handle: Callable[[Any, xr.Dataset], None], workers: int,
+               stop: _Interrupt) -> None:
     # Workers start lazily on submit and inherit the environment then (spawn).
     saved = _set_thread_env()
     pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
@@ -252,7 +290,8 @@ def _run_local(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset],
         pending: dict[Future[xr.Dataset], Any] = {pool.submit(fn, t): t for t in tasks}
         _restore_env(saved)
         while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            stop.check()
             for fut in sorted(done, key=lambda f: pending[f].chunk):
                 task = pending.pop(fut)
                 try:
