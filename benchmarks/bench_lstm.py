@@ -2,6 +2,7 @@
 
 Usage: .venv/bin/python benchmarks/bench_lstm.py [--n 1,100,1000,5000] [--hidden 64,256]
        [--steps 30] [--train-batches 3] [--seq-len 140] [--device cpu|cuda] [--skip-train]
+       [--skip-step] [--threads T]     (OPENBLAS_NUM_THREADS=1 for single-threaded NumPy)
 
 Streaming: microseconds per case per step, averaged over ``--steps`` calls after one warm-up
 call, every row active. Training: seconds per epoch of ``n_train`` = 4000 cases, measured on
@@ -90,7 +91,11 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--skip-train", action="store_true")
     ap.add_argument("--skip-step", action="store_true")
+    ap.add_argument("--threads", type=int, default=0, help=(
+        "torch intra-op threads (0: torch default); for NumPy's BLAS set OPENBLAS_NUM_THREADS"))
     a = ap.parse_args()
+    if a.threads:
+        torch.set_num_threads(a.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, device {a.device}")
     if not a.skip_step:
         print("\nstreaming step, us per case per step (2 layers)")

@@ -146,11 +146,12 @@ def test_checkpoint_round_trip_in_fresh_process(ds, tmp_path):
 
 
 # -- streaming inference --------------------------------------------------------------------------
-@pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-5), (np.float32, 1e-4)])
-def test_numpy_stepper_matches_full_sequence(ds, dtype, tol):
-    # float64: the only difference from the float32 torch forward is torch's own rounding,
-    # measured ~1e-6 in eta over 60 steps (DESIGN s.5: 3e-6 over 300) -> 1e-5.
-    # float32: both sides round, errors accumulate along the sequence -> 1e-4.
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_numpy_stepper_matches_full_sequence(ds, dtype):
+    # The reference is torch's float32 full-sequence forward, so either NumPy precision
+    # differs by float32 rounding only: measured <= 2e-7 in eta (eta ~ 1.5) over 300 steps for
+    # the trained quick model (DESIGN s.5: 3e-6). 1e-5 (the required match) is a 50x margin.
+    tol = 1e-5
     m = _model(ds, hidden=32)
     n = 6
     x = ds["features"].values[:n]
@@ -270,8 +271,12 @@ def test_evaluate_density(ds, tmp_path):
     assert (ev.count[0] == 20) and ev.figure is not None and ev.figure.exists()
     d = json.loads(ev.to_json())
     assert len(d["at_guidance_start_pct"]) == 39
-    if ev.irreducible_pct is not None:  # rhoguide.atmosphere provides the ideal predictor
-        assert (ev.irreducible_pct >= 0).all()
+    # rhoguide.atmosphere.ideal_relative_error: the ideal causal predictor, zero at and above
+    # the vehicle, growing with distance below it
+    assert ev.irreducible_pct is not None and ev.irreducible_step_pct is not None
+    assert ev.irreducible_step_pct.shape == ev.error_pct.shape
+    assert (ev.irreducible_pct >= 0).all() and ev.irreducible_pct[-1] == 0.0
+    assert ev.irreducible_pct[0] > 1.0
 
 
 def test_cli_dataset_train_evaluate(cases, tmp_path):

@@ -68,8 +68,11 @@ class LSTMEstimator(Estimator):
         checkpoint: path of a checkpoint written by ``save_checkpoint`` (default
             ``DEFAULT_CHECKPOINT``, the shipped quick-preset model).
         model: a ``DensityLSTM`` to use instead of a checkpoint.
-        backend: ``"numpy"`` (default, fastest at every N measured) or ``"torch"``.
-        dtype: NumPy stepper precision (float64 default).
+        backend: ``"numpy"`` (default) or ``"torch"``. Measured (benchmarks/bench_lstm.py, 1
+            thread): NumPy float32 equals torch at N >= 100 (2.6-4 us per case per step at
+            hidden 64, 26-30 us at 256) and is 15x faster at N = 1 (46 vs 700 us).
+        dtype: NumPy stepper precision: float32 (default; 2-2.5x faster than float64 and within
+            1e-7 in eta of the float32 torch forward for the trained quick model) or float64.
     """
 
     name: ClassVar[str] = "lstm"
@@ -81,7 +84,7 @@ class LSTMEstimator(Estimator):
         *,
         model: Any = None,
         backend: str = "numpy",
-        dtype: Any = np.float64,
+        dtype: Any = np.float32,
     ) -> None:
         from rhoguide.learning.inference import NumpyLSTMStepper, TorchLSTMStepper
 

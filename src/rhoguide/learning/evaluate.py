@@ -161,8 +161,8 @@ def evaluate_density(
         error_pct = err_sum / count[:, None]
     error_pct[count == 0] = np.nan
     has_gs = gs >= 0
-    irreducible = irr_step = None
-    if irreducible:
+    want_irreducible, irreducible, irr_step = irreducible, None, None
+    if want_irreducible:
         rps = np.nanmean(np.atleast_1d(_rpscale(ds)))
         alt_bins = np.arange(0.0, 140e3 + 1.0, 1e3)
         tab = _irreducible_table(float(rps), alt_bins, irreducible_samples)

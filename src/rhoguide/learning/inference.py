@@ -27,8 +27,10 @@ def _sigmoid(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
 class NumpyLSTMStepper:
     """NumPy copy of a trained ``DensityLSTM`` that advances (h, c) of N cases one step a call.
 
-    ``dtype`` float64 (default) matches the torch float32 full-sequence forward to ~1e-6 in eta;
-    float32 is also supported (see the benchmark for the speed difference).
+    Measured against the torch float32 full-sequence forward of the trained quick model over
+    300 steps: max |d eta| 1e-7 with ``dtype`` float32, 1.6e-7 with float64 (torch itself
+    rounds to float32); float32 is 2-2.5x faster (``benchmarks/bench_lstm.py``), and is what
+    ``LSTMEstimator`` uses. Gates in torch's order (i, f, g, o); b = b_ih + b_hh.
     """
 
     def __init__(self, model: DensityLSTM, dtype: Any = np.float64) -> None:
