@@ -12,7 +12,10 @@ app = typer.Typer(
     pretty_exceptions_show_locals=False,
 )
 
-# Command modules register themselves on ``app`` when imported (one line per module).
-from rhoguide.cli import _core  # noqa: E402,F401
-from rhoguide.cli import _learning  # noqa: E402,F401
-from rhoguide.cli import _campaign  # noqa: E402,F401
+# Command modules register themselves on ``app`` when imported (one name per module).
+from rhoguide.cli import (  # noqa: E402,F401,I001
+    _core,
+    _campaign,
+    _learning,
+    _study,
+)

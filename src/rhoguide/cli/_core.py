@@ -12,6 +12,7 @@ from rhoguide.cli import app
 from rhoguide.cli._common import emit_json, friendly_errors, parse_gamma0
 from rhoguide.errors import ConfigError
 
+
 def _site() -> tuple[float, float]:
     """Where truth atmospheres are realised: the middle of the mission's track, exactly as the
     campaigns do (``rhoguide.campaign.runner.truth_site``)."""
@@ -107,10 +108,14 @@ def fly(
         g = trim_gamma0(truth, mission, vehicle, guidance).gamma0
     if g is not None:
         mission = mission.with_gamma0(float(g))
-    options = {"path": str(model)} if (model is not None and estimator == "lstm") else {}
+    options = {"checkpoint": str(model)} if (model is not None and estimator == "lstm") else {}
     est = make_estimator(estimator, **options)
+    # the noise stream of the campaign case this flight re-flies (draw(spec, seed, case))
+    from rhoguide.campaign.dispersions import DispersionSpec, draw
+
+    noise_seed = draw(DispersionSpec.paper(), seed or 0, case).noise_seed
     res = simulate(mission, vehicle, guidance, [truth], est,
-                   noise=NoiseModel() if noise else None, noise_seeds=[seed or 0], record=True)
+                   noise=NoiseModel() if noise else None, noise_seeds=[noise_seed], record=True)
     summary = {
         "estimator": estimator,
         **described,

@@ -1,0 +1,329 @@
+"""The paper's whole study in one resumable pipeline: ``rhoguide reproduce``.
+
+Stages (each skipped on ``--resume`` once finished; each campaign and training resumes inside):
+  1. curriculum   exponential-model data, first training, LSTM-in-the-loop iterations
+                  (paper s. IV, Algorithm 1)
+  2. density      density accuracy of the first network on held-out cases (paper Fig. 6),
+                  beside the ideal causal predictor's irreducible error
+  3. noisy-model  the final network retrained once on noisy measurements (paper s. V.A)
+  4. compare      exponential, fading-memory, lstm, ideal and oracle on the same draws,
+                  noiseless and with the noise of Table 4 (paper Tables 7 and 9)
+  5. report       tables (Markdown + CSV), figures 4-11, config, versions, wall times, device
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from rhoguide.campaign.runner import CampaignConfig, run_campaign, truth_site
+from rhoguide.errors import ConfigError
+from rhoguide.learning.curriculum import CurriculumConfig, run_curriculum
+from rhoguide.learning.train import TrainConfig
+
+ESTIMATORS = ("exponential", "fading-memory", "lstm", "ideal", "oracle")
+
+
+@dataclass(frozen=True)
+class StudyPreset:
+    """What a reproduction runs. ``paper`` is the paper's study; ``quick`` scales it down so
+    that it finishes in under 30 minutes on a 2-core laptop (see ``PRESETS``)."""
+
+    name: str
+    curriculum: CurriculumConfig
+    compare_cases: int
+    compare_seed: int = 7
+    noisy_epochs: int = 500
+    density_test_cases: int = 200
+    chunk_size: int = 50
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["curriculum"] = self.curriculum.to_dict()
+        return d
+
+
+def _quick() -> StudyPreset:
+    train = TrainConfig(epochs=120, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2,
+                        dropout=0.2, n_train=960, n_val=240, seed=0)
+    cur = CurriculumConfig(cases=1200, seed=100, train=train, retrain_epochs=40,
+                           max_iterations=3, min_iterations=2, tolerance=0.03)
+    return StudyPreset("quick", cur, compare_cases=1000, noisy_epochs=40,
+                       density_test_cases=200)
+
+
+def _paper() -> StudyPreset:
+    train = TrainConfig(epochs=500, batch_size=128, lr0=1e-3, decay=1e-3, hidden=256,
+                        layers=2, dropout=0.2, n_train=4000, n_val=1000, seed=0)
+    cur = CurriculumConfig(cases=6000, seed=100, train=train, retrain_epochs=500,
+                           max_iterations=15, min_iterations=2, tolerance=0.03)
+    return StudyPreset("paper", cur, compare_cases=5000, noisy_epochs=500,
+                       density_test_cases=1000)
+
+
+#: quick scales down: campaigns 5000 -> 1200 data cases (960 train / 240 validation; the
+#: paper's 4000/1000) and 1000 comparison cases; network 2x256 -> 2x64 (~7x cheaper per
+#: step); epochs 500 -> 120 for the first training and 40 per retraining (warm starts);
+#: mini-batch 128 -> 32 (more optimiser steps on the smaller split); at most 3 curriculum
+#: iterations instead of "until converged" (the paper needed 13). Physics, guidance,
+#: dispersions, noise and statistics are the paper's.
+PRESETS: dict[str, Callable[[], StudyPreset]] = {"quick": _quick, "paper": _paper}
+
+
+def get_study_preset(name: str) -> StudyPreset:
+    if name not in PRESETS:
+        raise ConfigError(f"--preset = {name!r}: allowed {', '.join(PRESETS)}")
+    return PRESETS[name]()
+
+
+@dataclass
+class ReproduceResult:
+    out_dir: Path
+    report: Path
+    tables: dict[str, dict[str, dict[str, Any]]]
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=float))
+    os.replace(tmp, path)
+
+
+def reproduce(
+    preset: StudyPreset,
+    out_dir: str | os.PathLike[str],
+    workers: int | None = None,
+    backend: str = "local",
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    device: str = "auto",
+    log: Callable[[str], None] = print,
+) -> ReproduceResult:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    state_path = out / "state.json"
+    cfg = preset.to_dict()
+    cfg["curriculum"]["train"]["device"] = device
+    if state_path.exists():
+        state = json.loads(state_path.read_text())
+        if not resume:
+            raise ConfigError(f"{out} already holds a reproduction: pass --resume to continue "
+                              "it or choose another --out")
+        if state["preset"] != json.loads(json.dumps(cfg, default=float)):
+            raise ConfigError(f"{out} holds a reproduction with another preset/config; "
+                              "choose another --out")
+    else:
+        state = {"preset": cfg, "stages": {}}
+        _write_json(state_path, state)
+    stages: dict[str, float] = state["stages"]
+    curriculum_cfg = replace(preset.curriculum,
+                             train=replace(preset.curriculum.train, device=device))
+
+    def stage(name: str, fn: Callable[[], None]) -> None:
+        if name in stages:
+            log(f"reproduce: stage {name} already finished ({stages[name]:.1f} s), skipped")
+            return
+        log(f"reproduce: stage {name}")
+        t0 = time.perf_counter()
+        fn()
+        stages[name] = time.perf_counter() - t0
+        _write_json(state_path, state)
+
+    cur_dir = out / "curriculum"
+
+    def do_curriculum() -> None:
+        run_curriculum(curriculum_cfg, cur_dir, workers=workers, backend=backend,
+                       scheduler=scheduler, resume=True if cur_dir.exists() else resume,
+                       progress=progress, log=log)
+
+    stage("curriculum", do_curriculum)
+    cstate = json.loads((cur_dir / "state.json").read_text())
+    final_model = Path(cstate["final_model"])
+
+    def do_density() -> None:
+        from rhoguide.learning.dataset import open_dataset, split
+        from rhoguide.learning.evaluate import evaluate_density
+        from rhoguide.learning.model import load_checkpoint
+
+        ds = open_dataset(cur_dir / "iter-00" / "dataset.nc")
+        tc = curriculum_cfg.train
+        n_test = min(preset.density_test_cases, ds.sizes["case"] - tc.n_train - tc.n_val)
+        if n_test < 1:
+            raise ConfigError("no cases left for the density test split")
+        _, _, test = split(ds, tc.n_train, tc.n_val, n_test, tc.seed)
+        model, _ = load_checkpoint(cur_dir / "iter-00" / "model" / "best.pt")
+        ev = evaluate_density(model, test, out_dir=out / "density")
+        _write_json(out / "density" / "density_error.json", ev.to_dict())
+
+    stage("density", do_density)
+
+    noisy_dir = out / "noisy-model"
+
+    def do_noisy() -> None:
+        from rhoguide.learning.dataset import build_dataset, open_dataset, save_dataset
+        from rhoguide.learning.model import load_checkpoint
+        from rhoguide.learning.train import train
+
+        last_campaign = sorted(p for p in cur_dir.glob("iter-*/campaign") if
+                               (p / "cases.nc").exists())[-1]
+        path = noisy_dir / "dataset.nc"
+        noisy_dir.mkdir(parents=True, exist_ok=True)
+        if not path.exists():
+            with xr.open_dataset(last_campaign / "cases.nc", engine="h5netcdf") as f:
+                save_dataset(build_dataset(f.load(), noise=True, seed=1), path)
+        init, _ = load_checkpoint(final_model)
+        tc = replace(curriculum_cfg.train, epochs=preset.noisy_epochs, seed=99)
+        train(open_dataset(path), tc, noisy_dir / "model",
+              resume=(noisy_dir / "model" / "last.pt").exists(), progress=progress,
+              init_model=init)
+
+    stage("noisy-model", do_noisy)
+    noisy_model = noisy_dir / "model" / "best.pt"
+
+    def comparison(noise: bool) -> Callable[[], None]:
+        def run() -> None:
+            for est in ESTIMATORS:
+                opts: dict[str, Any] = {}
+                if est == "lstm":
+                    opts = {"checkpoint": str(noisy_model if noise else final_model)}
+                d = out / ("compare-noisy" if noise else "compare") / est
+                if (d / "cases.nc").exists():
+                    continue
+                cc = CampaignConfig(estimator=est, cases=preset.compare_cases,
+                                    seed=preset.compare_seed, noise=noise,
+                                    chunk_size=preset.chunk_size, estimator_options=opts)
+                log(f"reproduce: {'noisy' if noise else 'noiseless'} campaign {est}")
+                run_campaign(cc, d, workers=workers, backend=backend, scheduler=scheduler,
+                             resume=(d / "config.json").exists(), progress=progress)
+        return run
+
+    stage("compare", comparison(False))
+    stage("compare-noisy", comparison(True))
+
+    tables: dict[str, dict[str, dict[str, Any]]] = {}
+
+    def do_report() -> None:
+        tables.update(write_study_report(out, preset, state))
+
+    # the report is cheap: always rewrite it so it carries every stage's wall time
+    stages.pop("report", None)
+    stage("report", do_report)
+    if not tables:
+        tables.update(write_study_report(out, preset, state))
+    return ReproduceResult(out, out / "report.md", tables, dict(stages))
+
+
+def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
+                       ) -> dict[str, dict[str, dict[str, Any]]]:
+    """Tables, figures and report.md from the stored results of a reproduction."""
+    from rhoguide.atmosphere import MarsAtmosphere
+    from rhoguide.campaign.dispersions import DispersionSpec, draw
+    from rhoguide.evaluation import figures, paper
+    from rhoguide.evaluation.report import ReportSection, environment_info, write_report
+    from rhoguide.evaluation.stats import summarize
+    from rhoguide.evaluation.tables import comparison_table, write_table_csv
+    from rhoguide.mission import Mission
+
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    sections: list[ReportSection] = []
+    tables: dict[str, dict[str, dict[str, Any]]] = {}
+    stages = state["stages"]
+    sections.append(ReportSection(
+        "Configuration",
+        f"Preset `{preset.name}`. Wall time per stage (s): "
+        + ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
+        + f". Machine: {platform.platform()}, {os.cpu_count()} CPU cores.\n\n"
+        + "```json\n" + json.dumps(state["preset"], indent=1) + "\n```"))
+
+    # Fig. 4: sampled truth profiles
+    spec = DispersionSpec.paper()
+    lat, lon = truth_site(Mission())
+    tabs = []
+    for i in range(100):
+        p = draw(spec, preset.compare_seed, i)
+        tabs.append(MarsAtmosphere(dust=p.dust, wave_offset=p.wave_offset,
+                                   seed=p.atmosphere_seed, rpscale=p.rpscale, latitude=lat,
+                                   longitude=lon).table())
+    alt = np.arange(0.0, 130e3 + 1, 1e3)
+    dens = np.stack([t.density_at(alt) for t in tabs])
+    mean = np.stack([MarsAtmosphere(dust=1.55, wave_offset=2.0, rpscale=0.0, latitude=lat,
+                                    longitude=lon).density_at(alt)])[0]
+    f4 = figures.plot_density_profiles(alt, dens, fig_dir / "fig4_density_profiles.png",
+                                       mean=mean)
+    sections.append(ReportSection(
+        "Truth atmospheres (Fig. 4)",
+        "100 paper-dispersion draws of the built-in model (dust U(0.1, 3), wave offset "
+        "U(1.5, 2.5), perturbation scale 2) with the paper's exponential model.",
+        figures=[f4]))
+
+    cur = json.loads((out / "curriculum" / "state.json").read_text())
+    hist0 = json.loads((out / "curriculum" / "iter-00" / "model" / "history.json").read_text())
+    f5 = figures.plot_loss_curves(hist0["train_loss"], hist0["val_loss"],
+                                  fig_dir / "fig5_loss.png")
+    dens_json = json.loads((out / "density" / "density_error.json").read_text())
+    rows = ["| altitude (km) | LSTM at guidance start (%) | ideal (%) | LSTM at end (%) |",
+            "|---|---|---|---|"]
+    irr = dens_json.get("irreducible_at_guidance_start_pct") or [float("nan")] * 39
+    for h, a, b, c in zip(dens_json["altitude_km"], dens_json["at_guidance_start_pct"], irr,
+                          dens_json["at_end_pct"], strict=True):
+        rows.append(f"| {h:.0f} | {a:.2f} | {b:.2f} | {c:.2f} |")
+    sections.append(ReportSection(
+        "Density accuracy of the first network (Figs. 5-6)",
+        "Mean percent error of the density predicted from the measurements so far, on held-out "
+        "exponential-model cases, beside the irreducible error of the ideal causal predictor.",
+        table_md="\n".join(rows), figures=[f5, out / "density" / "density_error.png"]))
+
+    its = cur["iterations"]
+    signed = {}
+    for it in its:
+        f = out / "curriculum" / f"iter-{it['iteration']:02d}" / "signed_range_to_go_m.npy"
+        if f.exists():
+            signed[it["iteration"]] = np.load(f)
+    f7 = figures.plot_curriculum([i["mean_km"] for i in its], [i["std_km"] for i in its],
+                                 fig_dir / "fig7_curriculum.png", signed_by_iteration=signed,
+                                 iterations=[i["iteration"] for i in its])
+    it_rows = ["| iteration | mean (km) | std (km) | p99 (km) | change mean | change std |",
+               "|---|---|---|---|---|---|"]
+    for i in its:
+        it_rows.append(f"| {i['iteration']} | {i['mean_km']:.3f} | {i['std_km']:.3f} | "
+                       f"{i['p99_km']:.3f} | {i.get('delta_mean', float('nan')):.1%} | "
+                       f"{i.get('delta_std', float('nan')):.1%} |")
+    sections.append(ReportSection(
+        "Curriculum (Fig. 7)",
+        f"Converged: {cur['converged']} (tolerance {preset.curriculum.tolerance:.0%} on mean "
+        "and std of the terminal miss).", table_md="\n".join(it_rows), figures=[f7]))
+
+    for noise, sub, ptab in ((False, "compare", paper.TABLE7_NOISELESS),
+                             (True, "compare-noisy", paper.TABLE9_NOISY)):
+        results = {}
+        for est in ESTIMATORS:
+            with xr.open_dataset(out / sub / est / "cases.nc", engine="h5netcdf") as f:
+                results[est] = f.load()
+        summaries = {k: summarize(v) for k, v in results.items()}
+        tag = "noisy" if noise else "noiseless"
+        tables[tag] = {k: s.to_dict() for k, s in summaries.items()}
+        write_table_csv(summaries, out / f"table_{tag}.csv", paper=ptab)
+        fs = figures.plot_miss_scatter(results, fig_dir / f"miss_scatter_{tag}.png")
+        fh = figures.plot_range_histogram(results, fig_dir / f"range_histogram_{tag}.png")
+        sections.append(ReportSection(
+            f"Comparison, {tag} measurements ({'Table 9, Figs. 10-11' if noise else 'Table 7, Figs. 8-9'})",  # noqa: E501
+            f"{preset.compare_cases} cases per estimator on the same draws (seed "
+            f"{preset.compare_seed}). Statistics of the terminal range-to-go magnitude.",
+            table_md=comparison_table(summaries, ptab), figures=[fs, fh]))
+    env = environment_info()
+    write_report(out, f"rhoguide reproduction ({preset.name} preset)", sections,
+                 environment=env)
+    _write_json(out / "tables.json", tables)
+    return tables
