@@ -261,6 +261,25 @@ def test_estimator_density(ds):
     assert isinstance(make_estimator("lstm", model=m), LSTMEstimator)
 
 
+def test_estimator_from_checkpoint_path(ds, tmp_path):
+    from rhoguide.estimators import make_estimator
+    from rhoguide.learning.estimator import LSTMEstimator
+
+    m = _model(ds)
+    p = save_checkpoint(tmp_path / "m.pt", m)
+    # ``rhoguide campaign --model`` passes ``path=``
+    a = make_estimator("lstm", path=str(p))
+    b = LSTMEstimator(p, backend="torch")
+    assert isinstance(a, LSTMEstimator) and a.checkpoint == p
+    x = ds["features"].values[:3]
+    for est in (a, b):
+        est.reset(3, None)  # type: ignore[arg-type]
+        for t in range(15):
+            est.update(x[:, t], np.ones(3, bool))
+    # float32 NumPy vs torch step: float32 rounding only (see the stepper test)
+    np.testing.assert_allclose(a.density().log_density, b.density().log_density, atol=1e-4)
+
+
 def test_evaluate_density(ds, tmp_path):
     from rhoguide.learning.evaluate import evaluate_density
 

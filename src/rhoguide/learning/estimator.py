@@ -67,6 +67,7 @@ class LSTMEstimator(Estimator):
     Args:
         checkpoint: path of a checkpoint written by ``save_checkpoint`` (default
             ``DEFAULT_CHECKPOINT``, the shipped quick-preset model).
+        path: alias of ``checkpoint`` (what ``rhoguide campaign --model`` passes).
         model: a ``DensityLSTM`` to use instead of a checkpoint.
         backend: ``"numpy"`` (default) or ``"torch"``. Measured (benchmarks/bench_lstm.py, 1
             thread): NumPy float32 equals torch at N >= 100 (2.6-4 us per case per step at
@@ -82,23 +83,27 @@ class LSTMEstimator(Estimator):
         self,
         checkpoint: str | os.PathLike[str] | None = None,
         *,
+        path: str | os.PathLike[str] | None = None,
         model: Any = None,
         backend: str = "numpy",
         dtype: Any = np.float32,
     ) -> None:
         from rhoguide.learning.inference import NumpyLSTMStepper, TorchLSTMStepper
 
+        if checkpoint is not None and path is not None:
+            raise ValueError("give checkpoint or path, not both")
+        checkpoint = checkpoint if checkpoint is not None else path
         if model is None:
-            path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
-            if not path.exists():
+            ckpt = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+            if not ckpt.exists():
                 hint = (" (the pretrained model is not shipped yet: train one with "
                         "`rhoguide train --preset quick` and pass its best.pt)"
                         if checkpoint is None else "")
-                raise FileNotFoundError(f"LSTM checkpoint not found: {path}{hint}")
+                raise FileNotFoundError(f"LSTM checkpoint not found: {ckpt}{hint}")
             from rhoguide.learning.model import load_checkpoint
 
-            model, self.meta = load_checkpoint(path)
-            self.checkpoint: Path | None = path
+            model, self.meta = load_checkpoint(ckpt)
+            self.checkpoint: Path | None = ckpt
         else:
             self.meta = {}
             self.checkpoint = None
