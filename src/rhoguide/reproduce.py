@@ -259,7 +259,7 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
     alt = np.arange(0.0, 130e3 + 1, 1e3)
     dens = np.stack([t.density_at(alt) for t in tabs])
     mean = np.stack([MarsAtmosphere(dust=1.55, wave_offset=2.0, rpscale=0.0, latitude=lat,
-                                    longitude=lon).density_at(alt)])[0]
+                                    longitude=lon).density(alt)])[0]
     f4 = figures.plot_density_profiles(alt, dens, fig_dir / "fig4_density_profiles.png",
                                        mean=mean)
     sections.append(ReportSection(

@@ -1,0 +1,125 @@
+"""End-to-end study tests: real campaigns, real training, curriculum and reproduce (tiny sizes)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import xarray as xr
+
+from rhoguide.campaign.runner import CampaignConfig, run_campaign
+from rhoguide.learning.curriculum import CurriculumConfig, run_curriculum
+from rhoguide.learning.dataset import build_dataset
+from rhoguide.learning.train import TrainConfig, train
+
+TINY_TRAIN = TrainConfig(epochs=3, batch_size=8, hidden=8, layers=2, dropout=0.0, n_train=24,
+                         n_val=8, device="cpu", seed=0, num_threads=1)
+
+
+@pytest.fixture(scope="module")
+def exp_campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("exp") / "campaign"
+    run_campaign(CampaignConfig(estimator="exponential", cases=40, seed=3, chunk_size=20,
+                                save_dataset=True), out, backend="serial", progress=False)
+    return out
+
+
+def test_training_on_a_real_campaign_reduces_the_loss(exp_campaign: Path, tmp_path: Path) -> None:
+    with xr.open_dataset(exp_campaign / "cases.nc", engine="h5netcdf") as f:
+        ds = build_dataset(f.load())
+    cfg = replace(TINY_TRAIN, epochs=40, batch_size=4, hidden=16, lr0=1e-2)
+    res = train(ds, cfg, tmp_path / "model", progress=False)
+    tr = res.history["train_loss"]
+    first, last = tr[0], min(tr[-5:])
+    # Normalised targets have unit variance, so the first epoch's loss is ~1; 240 optimiser
+    # steps on 24 real sequences must cut it clearly (threshold 0.85: measured well below).
+    assert last < 0.85 * first, (first, last)
+    assert res.best_val_loss < res.history["val_loss"][0]
+
+
+def test_curriculum_runs_two_iterations_and_applies_the_stopping_rule(
+    exp_campaign: Path, tmp_path: Path
+) -> None:
+    base = CurriculumConfig(cases=40, seed=3, train=TINY_TRAIN, retrain_epochs=1,
+                            max_iterations=2, min_iterations=2, tolerance=1e9, chunk_size=20)
+    # a tolerance no change can exceed: converged at the first comparison (iteration 2)
+    res = run_curriculum(base, tmp_path / "loose", backend="serial", progress=False,
+                         initial_campaign=exp_campaign, log=lambda s: None)
+    assert [it["iteration"] for it in res.iterations] == [1, 2]
+    assert res.converged
+    assert "delta_mean" in res.iterations[1] and "delta_mean" not in res.iterations[0]
+    # both iterations flew real LSTM campaigns of all cases
+    for k in (1, 2):
+        summary = json.loads((tmp_path / "loose" / f"iter-{k:02d}" / "campaign"
+                              / "summary.json").read_text())
+        assert summary["cases"] == 40 and summary["estimator"] == "lstm"
+    # iteration 1's data retrained a model (warm start), which iteration 2 flew
+    assert res.iterations[1]["flown_with"].endswith("iter-01/model/best.pt")
+
+    # a zero tolerance cannot be met: it stops at max_iterations, not converged
+    strict = replace(base, tolerance=0.0)
+    res2 = run_curriculum(strict, tmp_path / "strict", backend="serial", progress=False,
+                          initial_campaign=exp_campaign, log=lambda s: None)
+    assert not res2.converged and len(res2.iterations) == 2
+    d = res2.iterations[1]
+    assert d["delta_mean"] > 0.0 or d["delta_std"] > 0.0
+
+    # resuming a finished curriculum redoes nothing
+    res3 = run_curriculum(strict, tmp_path / "strict", backend="serial", progress=False,
+                          initial_campaign=exp_campaign, resume=True, log=lambda s: None)
+    assert res3.iterations == res2.iterations
+    with pytest.raises(FileExistsError):
+        run_curriculum(strict, tmp_path / "strict", backend="serial", progress=False,
+                       initial_campaign=exp_campaign, log=lambda s: None)
+
+
+def test_reproduce_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import rhoguide.reproduce as rp
+
+    cur = CurriculumConfig(cases=40, seed=3, train=TINY_TRAIN, retrain_epochs=1,
+                           max_iterations=2, min_iterations=2, tolerance=1e9, chunk_size=20)
+    preset = rp.StudyPreset("tiny", cur, compare_cases=6, noisy_epochs=1,
+                            density_test_cases=8, chunk_size=6)
+    out = tmp_path / "study"
+    res = rp.reproduce(preset, out, backend="serial", progress=False, device="cpu",
+                       log=lambda s: None)
+    report = (out / "report.md").read_text()
+    for est in rp.ESTIMATORS:
+        assert est in res.tables["noiseless"] and est in res.tables["noisy"]
+        assert res.tables["noiseless"][est]["cases"] == 6
+    assert "Table 7" in report and "2.93" in report  # the paper's values side by side
+    assert (out / "table_noiseless.csv").exists() and (out / "table_noisy.csv").exists()
+    figs = list((out / "figures").glob("*.png"))
+    assert len(figs) >= 7, figs
+
+    # interrupt after the comparison: forget the last stages, then resume; nothing earlier may
+    # run again (the curriculum and campaigns would raise if called)
+    state = json.loads((out / "state.json").read_text())
+    for stage in ("compare-noisy", "report"):
+        state["stages"].pop(stage)
+    (out / "state.json").write_text(json.dumps(state))
+    import shutil
+
+    shutil.rmtree(out / "compare-noisy" / "oracle")
+
+    def boom(*a: object, **k: object) -> None:
+        raise AssertionError("a finished stage was redone")
+
+    monkeypatch.setattr(rp, "run_curriculum", boom)
+    calls: list[str] = []
+    real = rp.run_campaign
+
+    def counting(cfg: CampaignConfig, *a: object, **k: object):  # noqa: ANN202
+        calls.append(f"{cfg.estimator}-{cfg.noise}")
+        return real(cfg, *a, **k)
+
+    monkeypatch.setattr(rp, "run_campaign", counting)
+    res2 = rp.reproduce(preset, out, backend="serial", progress=False, device="cpu",
+                        resume=True, log=lambda s: None)
+    assert calls == ["oracle-True"]
+    assert res2.tables["noisy"]["oracle"]["cases"] == 6
+    with pytest.raises(Exception, match="--resume"):
+        rp.reproduce(preset, out, backend="serial", progress=False, device="cpu",
+                     log=lambda s: None)
