@@ -14,6 +14,12 @@ Measured (synthetic data in the campaign schema, 1100 cases of 120-140 steps, no
 2-core machine while other jobs ran, load ~4.5): 1.55 s per epoch, 96 s for 60 epochs, val loss
 1.02 -> 0.114 and still falling; evaluation of the 100 test cases 2 s. With 2 torch threads on
 the same loaded machine an epoch took 15-38 s (spin-waiting threads), hence ``num_threads=1``.
+On a real 1100-case campaign (exponential-model FNPEG, paper dispersions, seed 0, noiseless;
+``rhoguide campaign --save-dataset`` 10 s, ``rhoguide dataset`` 1.5 s): training 59 s (0.9 s
+per epoch), val loss 1.09 -> 0.771, ``evaluate-density`` on the 100 test cases 6 s. Variants
+measured on the same data (best val loss, train time, machine shared with another run):
+1 layer x 64 0.774 (67 s); lr0 3e-3 0.742 (113 s); 120 epochs 0.744 (170 s); 2 x 128 0.759
+(216 s): none worth the time, so the preset keeps the paper's lr and 2 layers.
 See ``benchmarks/bench_lstm.py`` for the per-epoch times at 4000 cases.
 """
 
