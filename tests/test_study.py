@@ -123,3 +123,22 @@ def test_reproduce_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.Mon
     with pytest.raises(Exception, match="--resume"):
         rp.reproduce(preset, out, backend="serial", progress=False, device="cpu",
                      log=lambda s: None)
+
+
+def test_compare_command_writes_table_and_figures(exp_campaign: Path, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+
+    out = tmp_path / "cmp"
+    res = CliRunner().invoke(app, ["compare", str(exp_campaign), str(exp_campaign),
+                                   "--out", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.output.strip().splitlines()[-1])
+    assert data["exponential"]["cases"] == 40 and "exponential (2)" in data
+    for name in ("table.md", "table.csv", "miss_scatter.png", "range_histogram.png",
+                 "density_profiles.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert "2.93" in (out / "table.md").read_text()  # the paper's exponential row beside ours
+    bad = CliRunner().invoke(app, ["compare", str(tmp_path / "nope")])
+    assert bad.exit_code == 2 and "cases.nc" in bad.output

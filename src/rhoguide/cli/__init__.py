@@ -17,5 +17,6 @@ from rhoguide.cli import (  # noqa: E402,F401,I001
     _core,
     _campaign,
     _learning,
+    _report,
     _study,
 )
