@@ -6,7 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from rhoguide.atmosphere import ExponentialAtmosphere, conditional_density
+from rhoguide.atmosphere import (
+    ExponentialAtmosphere,
+    conditional_density,
+    relative_sigma,
+    split_deviation,
+)
 from rhoguide.atmosphere.base import ONBOARD_GRID
 from rhoguide.constants import R_MARS
 from rhoguide.errors import check_range
@@ -114,8 +119,9 @@ class IdealEstimator(Estimator):
 
     Declared exception: knows the case's truth table (its mean profile, i.e. the dispersion
     parameters, and its perturbation) but uses only the part already flown through, via
-    ``rhoguide.atmosphere.conditional_density``. The lowest altitude reached so far is tracked
-    from the measurements.
+    ``rhoguide.atmosphere.conditional_density`` (vectorised here over all cases when every
+    table carries its perturbation; the per-case function otherwise). The lowest altitude
+    reached so far is tracked from the measurements.
     """
 
     name = "ideal"
@@ -127,20 +133,51 @@ class IdealEstimator(Estimator):
         self.truth = list(context.truth)
         self.n = n
         self.lowest = np.full(n, np.inf)
-        self._rows = np.empty((n, ONBOARD_GRID.count))
+        g = ONBOARD_GRID.values
+        self._rows = np.stack([t.log_density(g) for t in self.truth])
+        self._truth_rows = self._rows.copy()
         self._h_at = np.full(n, np.nan)
+        self._batched = all(t.mean_density is not None and t.perturbation is not None
+                            for t in self.truth)
+        if self._batched:
+            grid = self.truth[0].grid
+            if any(t.grid != grid for t in self.truth):
+                self._batched = False
+        if self._batched:
+            tg = grid.values
+            self._tgrid = grid
+            self._mean_rows = np.log(np.stack([np.interp(g, tg, t.mean_density)
+                                               for t in self.truth]))
+            self._sigma_rows = np.stack([
+                np.interp(g, tg, t.relative_sigma) if t.relative_sigma is not None
+                else relative_sigma(g) for t in self.truth])
+            self._z = np.stack([t.perturbation for t in self.truth])
+            self._rp = np.array([t.rpscale for t in self.truth])[:, None]
+            self._corr = np.array([t.correlation_length for t in self.truth])[:, None]
 
     def update(self, measurements: np.ndarray, active: np.ndarray) -> None:
         h = measurements[:, 0] - R_MARS
         self.lowest = np.where(active, np.minimum(self.lowest, h), self.lowest)
 
     def density(self) -> OnboardDensity:
-        grid = ONBOARD_GRID.values
-        for i in range(self.n):
-            hv = self.lowest[i]
-            if hv != self._h_at[i] and np.isfinite(hv):
-                self._rows[i] = np.log(conditional_density(self.truth[i], hv, grid))
-                self._h_at[i] = hv
+        g = ONBOARD_GRID.values
+        todo = np.flatnonzero(np.isfinite(self.lowest) & (self.lowest != self._h_at))
+        if todo.size and self._batched:
+            hv = self.lowest[todo]
+            tg = self._tgrid
+            u = np.clip((hv - tg.start) / tg.step, 0.0, tg.count - 1.0)
+            i = np.minimum(np.floor(u).astype(np.intp), tg.count - 2)
+            z = self._z[todo]
+            rows = np.arange(todo.size)
+            zv = z[rows, i] + (u - i) * (z[rows, i + 1] - z[rows, i])
+            decay = np.exp(-np.abs(hv[:, None] - g[None, :]) / self._corr[todo])
+            pred = self._mean_rows[todo] + np.log1p(
+                split_deviation(zv[:, None] * decay, self._sigma_rows[todo], self._rp[todo]))
+            self._rows[todo] = np.where(g[None, :] < hv[:, None], pred, self._truth_rows[todo])
+        elif todo.size:
+            for i in todo:
+                self._rows[i] = np.log(conditional_density(self.truth[i], self.lowest[i], g))
+        self._h_at[todo] = self.lowest[todo]
         return OnboardDensity(self._rows, np.ones(self.n), np.ones(self.n))
 
 
