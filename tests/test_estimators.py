@@ -119,3 +119,17 @@ def test_ideal_falls_back_to_the_per_case_function_without_perturbation() -> Non
     est.update(m, np.ones(1, bool))
     np.testing.assert_allclose(est.density().log_density[0], np.log(cond(plain, 50e3, G)),
                                atol=1e-12)
+
+
+def test_the_shipped_lstm_flies_without_training() -> None:
+    """The pretrained quick-preset model ships with the package (rhoguide/data)."""
+    from rhoguide.guidance.fnpeg import GuidanceConfig
+    from rhoguide.mission import Mission
+    from rhoguide.simulation import simulate
+
+    tabs = _tables(3)
+    res = simulate(Mission(), Vehicle(), GuidanceConfig(), tabs, make_estimator("lstm"))
+    assert np.all(res.status == 0)
+    # the quick model's in-loop mean miss is ~0.5 km with p99 ~1.5 km (reproduce --preset
+    # quick); 2 km is the paper's acceptance circle
+    assert np.all(res.miss < 2e3), res.miss
