@@ -12,7 +12,7 @@ from rhoguide.atmosphere.base import ONBOARD_GRID, AltitudeGrid
 from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
 from rhoguide.learning.dataset import TARGET_ALTITUDES_M
 
-#: The shipped pretrained model (trained with the ``quick`` preset); shipped by a later step.
+#: The shipped pretrained model: the final curriculum model of ``reproduce --preset quick``.
 DEFAULT_CHECKPOINT: Path = Path(__file__).resolve().parents[1] / "data" / "lstm_quick.pt"
 
 _LN10 = float(np.log(10.0))
@@ -96,8 +96,9 @@ class LSTMEstimator(Estimator):
         if model is None:
             ckpt = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
             if not ckpt.exists():
-                hint = (" (the pretrained model is not shipped yet: train one with "
-                        "`rhoguide train --preset quick` and pass its best.pt)"
+                hint = (" (the shipped model is missing from this install: reinstall rhoguide, "
+                        "or train one with `rhoguide reproduce --preset quick` and pass its "
+                        "best.pt with --model)"
                         if checkpoint is None else "")
                 raise FileNotFoundError(f"LSTM checkpoint not found: {ckpt}{hint}")
             from rhoguide.learning.model import load_checkpoint
