@@ -53,9 +53,9 @@ class StudyPreset:
 
 
 def _quick() -> StudyPreset:
-    train = TrainConfig(epochs=150, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2,
+    train = TrainConfig(epochs=250, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2,
                         dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=1)
-    cur = CurriculumConfig(cases=2000, seed=100, train=train, retrain_epochs=40,
+    cur = CurriculumConfig(cases=2000, seed=100, train=train, retrain_epochs=60,
                            max_iterations=5, min_iterations=2, tolerance=0.03)
     return StudyPreset("quick", cur, compare_cases=2000, noisy_epochs=40,
                        density_test_cases=200)
@@ -72,8 +72,8 @@ def _paper() -> StudyPreset:
 
 #: quick scales down: data campaigns 5000 -> 2000 cases (1500 train / 300 validation / 200
 #: test; the paper's 4000/1000) and comparison campaigns 5000 -> 2000 cases; network
-#: 2x256 -> 2x64 (~7x cheaper per step); epochs 500 -> 150 for the first training and 40 for
-#: each warm-started retraining and for the noisy retraining; mini-batch 128 -> 32 (more
+#: 2x256 -> 2x64 (~7x cheaper per step); epochs 500 -> 250 for the first training, 60 for
+#: each warm-started retraining and 40 for the noisy retraining; mini-batch 128 -> 32 (more
 #: optimiser steps on the smaller split); at most 5 curriculum iterations instead of "until
 #: converged" (the paper needed 13); one torch thread (two spin-wait on a busy 2-core CPU,
 #: measured 8-20x slower). Physics, guidance, dispersions, noise and statistics are the paper's.
