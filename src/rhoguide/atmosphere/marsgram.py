@@ -16,6 +16,7 @@ import gzip
 import io
 import re
 import tarfile
+from abc import abstractmethod
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -110,11 +111,13 @@ class MarsGramProfiles(Sequence[AtmosphereTable]):
         self.source = source
         self.grid = grid
 
+    @abstractmethod
     def __len__(self) -> int:
-        raise NotImplementedError
+        """Number of profiles in the source."""
 
+    @abstractmethod
     def _load(self, i: int) -> AtmosphereTable:
-        raise NotImplementedError
+        """Profile ``i`` (already range-checked) as a table on ``self.grid``."""
 
     def _index(self, i: int) -> int:
         n = len(self)
