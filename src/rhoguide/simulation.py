@@ -197,8 +197,9 @@ def simulate(
         meas = np.full((n, N_FEATURES), np.nan)
         meas[ridx] = measure(x[ridx], fnpeg.bank[ridx], logrho[ridx], logp[ridx], sound[ridx],
                              h0, dh, vehicle)
-        seen = meas.copy()
+        seen = meas
         if rngs is not None:
+            seen = meas.copy()
             for i in ridx:
                 seen[i] = noise.apply(meas[i], rngs[i])
         estimator.update(seen, running)
