@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from rhoguide._io import write_json_atomic
 from rhoguide.campaign.runner import CampaignConfig, run_campaign, truth_site
 from rhoguide.errors import ConfigError
 from rhoguide.learning.curriculum import CurriculumConfig, run_curriculum
@@ -94,12 +95,6 @@ class ReproduceResult:
     stage_seconds: dict[str, float] = field(default_factory=dict)
 
 
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=float))
-    os.replace(tmp, path)
-
-
 def reproduce(
     preset: StudyPreset,
     out_dir: str | os.PathLike[str],
@@ -126,7 +121,7 @@ def reproduce(
                               "choose another --out")
     else:
         state = {"preset": cfg, "stages": {}}
-        _write_json(state_path, state)
+        write_json_atomic(state_path, state)
     stages: dict[str, float] = state["stages"]
     curriculum_cfg = replace(preset.curriculum,
                              train=replace(preset.curriculum.train, device=device))
@@ -139,7 +134,7 @@ def reproduce(
         t0 = time.perf_counter()
         fn()
         stages[name] = time.perf_counter() - t0
-        _write_json(state_path, state)
+        write_json_atomic(state_path, state)
 
     cur_dir = out / "curriculum"
 
@@ -165,7 +160,7 @@ def reproduce(
         _, _, test = split(ds, tc.n_train, tc.n_val, n_test, tc.seed)
         model, _ = load_checkpoint(cur_dir / "iter-00" / "model" / "best.pt")
         ev = evaluate_density(model, test, out_dir=out / "density")
-        _write_json(out / "density" / "density_error.json", ev.to_dict())
+        write_json_atomic(out / "density" / "density_error.json", ev.to_dict())
 
     stage("density", do_density)
 
@@ -326,5 +321,5 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
     env = environment_info()
     write_report(out, f"rhoguide reproduction ({preset.name} preset)", sections,
                  environment=env)
-    _write_json(out / "tables.json", tables)
+    write_json_atomic(out / "tables.json", tables)
     return tables

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from rhoguide._io import write_json_atomic
 from rhoguide.campaign.runner import CampaignConfig, run_campaign
 from rhoguide.learning.dataset import build_dataset, open_dataset, save_dataset
 from rhoguide.learning.train import TrainConfig, train
@@ -67,12 +68,6 @@ class CurriculumResult:
     final_model: Path
     iterations: list[dict[str, Any]]
     converged: bool
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=float))
-    os.replace(tmp, path)
 
 
 def _dataset_for(campaign_dir: Path, path: Path, seed: int) -> Path:
@@ -116,7 +111,7 @@ def run_curriculum(
             raise ValueError(f"{out} holds a curriculum with a different config")
     else:
         state = {"config": cfg_dict, "iterations": [], "converged": False, "final_model": None}
-        _write_json(state_path, state)
+        write_json_atomic(state_path, state)
 
     def campaign(name: str, estimator: str, seed: int, options: dict[str, Any]) -> Path:
         d = out / name
@@ -180,7 +175,7 @@ def run_curriculum(
             iterations.append(record)
             state.update(iterations=iterations, converged=converged,
                          final_model=str(model_path))
-            _write_json(state_path, state)
+            write_json_atomic(state_path, state)
             break
         ds = open_dataset(_dataset_for(camp, it / "dataset.nc", config.seed + k))
         if config.keep_previous:
@@ -199,5 +194,5 @@ def run_curriculum(
         iterations.append(record)
         prev_stats = (mean, std)
         state.update(iterations=iterations)
-        _write_json(state_path, state)
+        write_json_atomic(state_path, state)
     return CurriculumResult(out, Path(state["final_model"] or model_path), iterations, converged)

@@ -13,7 +13,6 @@ them from the loss.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import time
@@ -26,6 +25,7 @@ import numpy as np
 import torch
 import xarray as xr
 
+from rhoguide._io import write_json_atomic
 from rhoguide.learning.dataset import open_dataset, split
 from rhoguide.learning.model import DensityLSTM, load_checkpoint, save_checkpoint
 
@@ -330,7 +330,7 @@ def train(
                     split=split_info, best_val_loss=best_val, best_epoch=best_epoch,
                 )
 
-    _write_json(history_path, history)
+    write_json_atomic(history_path, history)
     plot = plot_losses(history["train_loss"], history["val_loss"], plot_path) \
         if history["train_loss"] else None
     if not best_path.exists() and last_path.exists():  # epochs=0 on a resumed run
@@ -339,12 +339,6 @@ def train(
     model.eval()
     return TrainResult(out, last_path, best_path, history_path, plot, history, best_epoch,
                        float(best_val), model.cpu())
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
 
 
 def _progress(enabled: bool) -> Any:
