@@ -438,3 +438,20 @@ def test_cli_end_to_end(tmp_path):
         assert rb.exit_code == 2, (bad, rb.output)
         assert option in rb.stderr and "Traceback" not in rb.output
         assert len(rb.stderr.strip().splitlines()) == 1
+
+
+def test_real_campaign_identical_serially_in_processes_and_on_dask(tmp_path):
+    """The acceptance check of the campaign issue on the real simulator: a small noisy
+    fading-memory campaign (noise seeds and filter state exercised) gives bit-identical
+    per-case results with --workers 1, --workers 2 and a real dask LocalCluster."""
+    cfg = CampaignConfig(estimator="fading-memory", cases=8, seed=5, chunk_size=3, noise=True)
+    runs = {}
+    for tag, kw in (("serial", {"backend": "serial"}),
+                    ("local", {"backend": "local", "workers": 2}),
+                    ("dask", {"backend": "dask", "workers": 2})):
+        runs[tag] = run_campaign(cfg, tmp_path / tag, progress=False, **kw).dataset
+    assert (runs["serial"]["status"].values == 0).all()
+    for tag in ("local", "dask"):
+        for var in ("range_to_go_m", "crossrange_m", "miss_m", "peak_load_g", "status"):
+            np.testing.assert_array_equal(runs["serial"][var].values, runs[tag][var].values,
+                                          err_msg=f"{var} differs between serial and {tag}")
