@@ -215,8 +215,6 @@ def reproduce(
     # the report is cheap: always rewrite it so it carries every stage's wall time
     stages.pop("report", None)
     stage("report", do_report)
-    if not tables:
-        tables.update(write_study_report(out, preset, state))
     return ReproduceResult(out, out / "report.md", tables, dict(stages))
 
 

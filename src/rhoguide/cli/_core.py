@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from rhoguide._io import write_json_atomic
 from rhoguide.cli import app
 from rhoguide.cli._common import emit_json, friendly_errors, parse_gamma0
 from rhoguide.errors import ConfigError
@@ -143,8 +144,8 @@ def fly(
         config = {"mission": asdict(mission), "vehicle": asdict(vehicle),
                   "guidance": asdict(guidance), "truth": described, "estimator": estimator,
                   "noise": noise}
-        (out / "config.json").write_text(json.dumps(config, indent=2, default=float))
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        write_json_atomic(out / "config.json", config)
+        write_json_atomic(out / "summary.json", summary)
         from rhoguide.evaluation.figures import plot_flight
 
         summary["figures"] = [str(p) for p in plot_flight(traj, out)]
