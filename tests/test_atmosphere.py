@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rhoguide.atmosphere import (
+    CORRELATION_LENGTH,
     ONBOARD_GRID,
     TRUTH_GRID,
     AltitudeGrid,
@@ -21,6 +22,8 @@ from rhoguide.atmosphere import (
     gravity,
     ideal_relative_error,
     relative_sigma,
+    sampled_conditional_variance,
+    sampled_ideal_relative_error,
     split_deviation,
     stack_density,
     wave_factor,
@@ -223,6 +226,63 @@ def test_ideal_relative_error() -> None:
     assert 2.0 < err[-1] < 4.5
     same = ideal_relative_error(targets, hv, rpscale=2.0, n_samples=20_000, seed=0)
     np.testing.assert_array_equal(err, same)
+
+
+def test_sampled_conditional_variance_is_the_ou_bridge() -> None:
+    L = CORRELATION_LENGTH
+    h = np.array([50.0, 60.0, 70.0]) * KM
+    # samples 70.75, 69.25 km: 70 km sits mid-way, gap 2d = 1.5 km -> tanh(d / L) (exact)
+    s = np.array([[90.0, 70.75, 69.25, 60.0]]) * KM
+    v = sampled_conditional_variance(h, s)
+    assert v.shape == (1, 4, 3)
+    assert v[0, 0, 2] == pytest.approx(-np.expm1(-2 * 20 * KM / L), rel=1e-12)  # only above
+    assert v[0, 1, 2] == pytest.approx(-np.expm1(-2 * 0.75 * KM / L), rel=1e-12)
+    assert v[0, 2, 2] == pytest.approx(np.tanh(0.75 * KM / L), rel=1e-12)
+    assert v[0, 3, 1] == 0.0  # sampled exactly
+    # nothing sampled yet (NaN step) is the prior; a sample below only (rising vehicle)
+    w = sampled_conditional_variance(h, np.array([np.nan, 40.0 * KM]))
+    assert w[0].tolist() == [1.0, 1.0, 1.0]
+    assert w[1, 0] == pytest.approx(-np.expm1(-2 * 10 * KM / L), rel=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(0.0, 130e3), min_size=1, max_size=30))
+def test_more_samples_never_add_variance(samples) -> None:
+    """Information only accumulates: v after step i+1 <= v after step i, and 0 <= v <= 1."""
+    v = sampled_conditional_variance(np.arange(4, 81, 2) * KM, np.array(samples))
+    assert ((v >= 0) & (v <= 1)).all()
+    assert (np.diff(v, axis=0) <= 1e-15).all()
+
+
+def test_sampled_ideal_error_matches_realised_bridge_estimates() -> None:
+    """The bound equals the error of the bridge conditional median on real model draws.
+
+    Samples at 250 m grid nodes 0.75 km either side of each target (so the truth's z is the
+    grid's Gauss-Markov chain exactly); 300 atmospheres at perturbation scale 2. The realised
+    mean absolute error has a Monte Carlo standard error of ~4 % of itself at n = 300 (the
+    absolute error's spread is about its mean), hence the 12 % (3 sigma) tolerance.
+    """
+    L = CORRELATION_LENGTH
+    targets = np.array([60.0, 66.0, 72.0, 78.0]) * KM
+    d = 0.75 * KM
+    errs = []
+    for seed in range(300):
+        tab = MarsAtmosphere(seed=seed, rpscale=2.0, dust=0.5).table()
+        z = tab._lerp(tab.perturbation, np.concatenate([targets + d, targets - d]), clamp=True)
+        za, zb = z[:4], z[4:]
+        a = b = d / L
+        zhat = (za * np.sinh(b) + zb * np.sinh(a)) / np.sinh(a + b)
+        sig = tab._lerp(tab.relative_sigma, targets, clamp=True)
+        mean = np.exp(np.interp(targets, tab.altitude, np.log(tab.mean_density)))
+        pred = mean * (1.0 + split_deviation(zhat, sig, 2.0))
+        errs.append(np.abs(pred / tab.density_at(targets) - 1.0) * 100.0)
+    realised = np.mean(errs, axis=0)
+    samples = np.stack([targets + d, targets - d], axis=-1)  # per target: one pass, 2 samples
+    bound = np.array([
+        sampled_ideal_relative_error(targets, s, rpscale=2.0)[-1, k] for k, s in enumerate(samples)
+    ])
+    np.testing.assert_allclose(realised, bound, rtol=0.12)
+    assert (bound > 2.0).all()  # the paper's "<= 1 %" behind the vehicle is out of reach
 
 
 def test_stack_density() -> None:

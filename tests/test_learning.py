@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import torch
 
+from rhoguide.constants import R_MARS
 from rhoguide.learning.dataset import (
     TARGET_ALTITUDES_M,
     build_dataset,
@@ -224,6 +225,38 @@ def test_short_training_reduces_loss(ds, tmp_path):
     assert r.history["train_loss"][-1] < 0.5 * r.history["train_loss"][0]
 
 
+def test_information_weighting(ds, tmp_path):
+    from rhoguide.learning.train import LOSS_WEIGHT_FLOOR, loss_weights
+
+    assert loss_weights(ds, "uniform") is None
+    w = loss_weights(ds)
+    n, t_max = ds.sizes["case"], ds.sizes["step"]
+    assert w.shape == (n, t_max, 39) and np.isfinite(w).all()
+    # weights 1 / (v + floor): between 1 / (1 + floor) (nothing known) and 1 / floor
+    assert w.min() >= 1.0 / (1.0 + LOSS_WEIGHT_FLOOR) - 1e-6
+    assert w.max() <= 1.0 / LOSS_WEIGHT_FLOOR + 1e-3
+    # at the last step a target the vehicle flew past weighs more than one still ahead
+    i = 0
+    last = int(ds["length"].values[i]) - 1
+    alt = ds["features"].values[i, last, 0] - R_MARS
+    above = TARGET_ALTITUDES_M > alt + 2e3
+    if above.any() and (~above).any():
+        assert w[i, last, above].mean() > w[i, last, ~above].mean()
+    # unit weights give the unweighted loss
+    m = _model(ds)
+    data = _prepare(m, ds.isel(case=slice(0, 8)), torch.device("cpu"))
+    with torch.no_grad():
+        pred = m.normalised_forward(data.x)
+        ones = torch.ones(pred.shape)
+        a = float(sequence_loss(pred, data.y, data.lengths))
+        b = float(sequence_loss(pred, data.y, data.lengths, ones))
+    assert a == pytest.approx(b, rel=1e-6)
+    r = train(ds, replace(TINY, loss_weighting="information"), tmp_path, progress=False)
+    assert np.isfinite(r.history["val_loss"]).all()
+    with pytest.raises(ValueError, match="loss_weighting"):
+        TrainConfig(loss_weighting="nope")
+
+
 # -- estimator, evaluation, CLI -------------------------------------------------------------------
 def test_estimator_density(ds):
     from rhoguide.atmosphere.base import ONBOARD_GRID
@@ -290,12 +323,22 @@ def test_evaluate_density(ds, tmp_path):
     assert (ev.count[0] == 20) and ev.figure is not None and ev.figure.exists()
     d = json.loads(ev.to_json())
     assert len(d["at_guidance_start_pct"]) == 39
-    # rhoguide.atmosphere.ideal_relative_error: the ideal causal predictor, zero at and above
-    # the vehicle, growing with distance below it
+    # The bound: the ideal predictor fed the same 1 Hz samples. Above the vehicle it keeps the
+    # bridge error between samples (> 0 at 80 km); with the continuous profile above
+    # (ideal_relative_error) it would be 0 there. Far below, both are the prior's error.
     assert ev.irreducible_pct is not None and ev.irreducible_step_pct is not None
     assert ev.irreducible_step_pct.shape == ev.error_pct.shape
-    assert (ev.irreducible_pct >= 0).all() and ev.irreducible_pct[-1] == 0.0
-    assert ev.irreducible_pct[0] > 1.0
+    assert (ev.irreducible_pct > 0).all() and ev.irreducible_pct[0] > 1.0
+    cont = np.array(d["irreducible_continuous_at_guidance_start_pct"])
+    assert cont[-1] == 0.0
+    # 500 MC draws per table entry: ~5 % relative noise on either bound, hence the 0.85
+    assert (ev.irreducible_pct >= 0.85 * cont).all()
+    ratio = np.array(d["ratio_to_irreducible_at_guidance_start"])
+    np.testing.assert_allclose(ratio, ev.at_guidance_start_pct / ev.irreducible_pct, rtol=1e-5)
+    assert d["max_ratio_to_irreducible_at_guidance_start"] == pytest.approx(ratio.max(), 1e-5)
+    for k in ("reconstruction_at_guidance_start_pct", "prediction_at_guidance_start_pct",
+              "irreducible_reconstruction_at_guidance_start_pct"):
+        assert np.isfinite(d[k]) and d[k] > 0
 
 
 def test_cli_dataset_train_evaluate(cases, tmp_path):

@@ -314,3 +314,111 @@ def ideal_relative_error(
         pred = 1.0 + split_deviation(c * zv, s, rpscale)
         out[idx] = 100.0 * float(np.mean(np.abs(pred - true) / true))
     return out
+
+
+def sampled_conditional_variance(
+    target_altitudes: ArrayLike,
+    sample_altitudes: ArrayLike,
+    correlation_length: float = CORRELATION_LENGTH,
+) -> np.ndarray:
+    """Variance of z(h) given z exactly at every altitude sampled so far (1 Hz measurements).
+
+    ``sample_altitudes`` (..., T) are the altitudes of a case's measurements in time order (NaN
+    for steps not flown); the result (..., T, K) is, for every step i and target altitude
+    ``target_altitudes`` (K,), the conditional variance of the standard-normal Gauss-Markov z at
+    the target given z at the samples 0..i. z is Markov in altitude, so only the nearest sample
+    above (h_a) and below (h_b) matter, whatever the order they were flown in. With
+    a = (h_a - h)/L and b = (h - h_b)/L:
+
+    - both: the Ornstein-Uhlenbeck bridge, 2 sinh(a) sinh(b) / sinh(a + b);
+    - only above (the target is still ahead): 1 - exp(-2a); only below: 1 - exp(-2b);
+    - none: 1.
+
+    Zero at a sampled altitude. A continuous profile above the vehicle (``ideal_relative_error``)
+    is the limit of dense samples; at 1 Hz a descending entry samples every 0.3-1.6 km, so the
+    altitudes between samples keep a bridge variance the measurements cannot remove.
+    """
+    h = np.asarray(target_altitudes, dtype=float).ravel()
+    s = np.asarray(sample_altitudes, dtype=float)
+    L = float(check_range("correlation_length", correlation_length, 1.0, 1e7))
+    flown = np.isfinite(s)[..., None]
+    sk = s[..., None]
+    big = np.inf
+    above = np.minimum.accumulate(np.where(flown & (sk >= h), sk, big), axis=-2)
+    below = np.maximum.accumulate(np.where(flown & (sk <= h), sk, -big), axis=-2)
+    a = (above - h) / L
+    b = (h - below) / L
+    with np.errstate(invalid="ignore", over="ignore"):
+        bridge = 2.0 * np.sinh(a) * np.sinh(b) / np.sinh(a + b)
+        v = np.where(
+            np.isfinite(a) & np.isfinite(b),
+            np.where((a == 0) | (b == 0), 0.0, bridge),
+            np.where(np.isfinite(a), -np.expm1(-2.0 * a),
+                     np.where(np.isfinite(b), -np.expm1(-2.0 * b), 1.0)),
+        )
+    # sinh overflow for gaps of hundreds of L: the bridge tends to 1
+    return np.clip(np.nan_to_num(v, nan=1.0), 0.0, 1.0)
+
+
+def relative_error_given_variance(
+    target_altitudes: ArrayLike,
+    variance: ArrayLike,
+    rpscale: float = 1.0,
+    n_samples: int = 20_000,
+    seed: int = 0,
+    n_table: int = 101,
+) -> np.ndarray:
+    """Mean absolute percent error [%] of the conditional-median density when z at the target
+    has conditional variance ``variance`` (its conditional mean is then N(0, 1 - v) over cases).
+
+    Monte Carlo (common random numbers, ``seed``) of true = 1 + x(m + sqrt(v) e) against
+    pred = 1 + x(m), m = sqrt(1 - v) z0, x the split transform with the model's s(h) and
+    ``rpscale``; tabulated per target on a uniform grid of sqrt(v) (``n_table`` points) and
+    interpolated linearly in sqrt(v), because the error is close to proportional to it.
+    ``variance`` has shape (..., K) for the K ``target_altitudes``.
+    """
+    rpscale = check_range("rpscale", rpscale, 0.0, RPSCALE_MAX)
+    n = int(check_range("n_samples", n_samples, 1, 1e8))
+    h = np.asarray(target_altitudes, dtype=float).ravel()
+    v = np.clip(np.asarray(variance, dtype=float), 0.0, 1.0)
+    if v.shape[-1:] != h.shape:
+        raise ValueError(f"variance must end in the {h.size} target altitudes, got {v.shape}")
+    rng = np.random.default_rng(_check_seed(seed))
+    z0 = rng.standard_normal(n)
+    e = rng.standard_normal(n)
+    u = np.linspace(0.0, 1.0, int(check_range("n_table", n_table, 2, 10_000)))
+    table = np.zeros((h.size, u.size))
+    for k, hk in enumerate(h):
+        s = relative_sigma(hk)
+        for j, uj in enumerate(u[1:], start=1):
+            m = math.sqrt(1.0 - uj * uj) * z0
+            true = 1.0 + split_deviation(m + uj * e, s, rpscale)
+            pred = 1.0 + split_deviation(m, s, rpscale)
+            table[k, j] = 100.0 * float(np.mean(np.abs(pred - true) / true))
+    x = np.sqrt(v) * (u.size - 1)
+    j = np.clip(np.floor(x).astype(np.int64), 0, u.size - 2)
+    w = x - j
+    kk = np.broadcast_to(np.arange(h.size), v.shape)
+    return table[kk, j] * (1.0 - w) + table[kk, j + 1] * w
+
+
+def sampled_ideal_relative_error(
+    target_altitudes: ArrayLike,
+    sample_altitudes: ArrayLike,
+    rpscale: float = 1.0,
+    n_samples: int = 20_000,
+    seed: int = 0,
+    correlation_length: float = CORRELATION_LENGTH,
+) -> np.ndarray:
+    """Irreducible mean percent error [%] of any estimator fed noiseless 1 Hz measurements.
+
+    The ideal predictor knows the case's mean profile (dust, wave offset) and z exactly at each
+    sampled altitude; its error at a target altitude is that of the conditional median given the
+    nearest samples above and below (:func:`sampled_conditional_variance`). Result shape
+    (..., T, K) for ``sample_altitudes`` (..., T) and K ``target_altitudes``: the bound after
+    each step. Between samples it is the bridge error (~5 % at 60-80 km at perturbation scale 2,
+    where 1 Hz samples are ~1.5 km apart); ahead of the vehicle it is
+    :func:`ideal_relative_error`.
+    """
+    v = sampled_conditional_variance(target_altitudes, sample_altitudes, correlation_length)
+    return relative_error_given_variance(target_altitudes, v, rpscale, n_samples, seed)

@@ -34,6 +34,13 @@ class DensityEvaluation:
     figure: Path | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
+    def ratio_at_guidance_start(self) -> np.ndarray | None:
+        """Network error / irreducible error per altitude at guidance start (acceptance)."""
+        if self.irreducible_pct is None:
+            return None
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self.at_guidance_start_pct / self.irreducible_pct
+
     def to_dict(self) -> dict[str, Any]:
         def arr(a: np.ndarray | None) -> list[float] | None:
             return None if a is None else [round(float(v), 6) for v in a]
@@ -44,6 +51,10 @@ class DensityEvaluation:
             "at_guidance_start_pct": arr(self.at_guidance_start_pct),
             "at_end_pct": arr(self.at_end_pct),
             "irreducible_at_guidance_start_pct": arr(self.irreducible_pct),
+            "ratio_to_irreducible_at_guidance_start": arr(self.ratio_at_guidance_start()),
+            "max_ratio_to_irreducible_at_guidance_start": (
+                None if self.irreducible_pct is None
+                else float(np.nanmax(self.ratio_at_guidance_start()))),
             "max_at_guidance_start_pct": float(np.nanmax(self.at_guidance_start_pct)),
             "mean_at_guidance_start_pct": float(np.nanmean(self.at_guidance_start_pct)),
             "max_at_end_pct": float(np.nanmax(self.at_end_pct)),
@@ -83,20 +94,24 @@ def _rpscale(ds: xr.Dataset, default: float = 2.0) -> np.ndarray | float:
     return default if found is None else found
 
 
-def _irreducible_table(rpscale: float, alt_bins: np.ndarray, n_samples: int) -> np.ndarray | None:
-    """Ideal-predictor mean percent error (bins, 39) from ``rhoguide.atmosphere``, if present."""
-    try:
-        from rhoguide.atmosphere import ideal_relative_error
-    except ImportError:
-        return None
-    try:
-        tab = ideal_relative_error(
-            TARGET_ALTITUDES_M[None, :], alt_bins[:, None], float(rpscale), n_samples=n_samples
-        )
-    except Exception:  # an interface still in flux must not break evaluation
-        return None
-    tab = np.asarray(tab, dtype=np.float64)
-    return tab if tab.shape == (alt_bins.size, TARGET_ALTITUDES_M.size) else None
+def _irreducible_table(rpscale: float, alt_bins: np.ndarray, n_samples: int) -> np.ndarray:
+    """Continuous-profile ideal predictor's mean percent error (bins, 39): the truth known
+    exactly at and above each vehicle altitude in ``alt_bins``."""
+    from rhoguide.atmosphere import ideal_relative_error
+
+    return np.asarray(ideal_relative_error(
+        TARGET_ALTITUDES_M[None, :], alt_bins[:, None], float(rpscale), n_samples=n_samples
+    ), dtype=np.float64)
+
+
+def _sampled_irreducible(rpscale: float, alt: np.ndarray, n_samples: int) -> np.ndarray:
+    """The 1 Hz-sample ideal predictor's mean percent error (n, T, 39) after every step of
+    every case (``rhoguide.atmosphere.sampled_ideal_relative_error``); ``alt`` (n, T) is NaN
+    beyond each case's length."""
+    from rhoguide.atmosphere import sampled_ideal_relative_error
+
+    return np.asarray(sampled_ideal_relative_error(
+        TARGET_ALTITUDES_M, alt, float(rpscale), n_samples=n_samples), dtype=np.float64)
 
 
 def _lookup(tab: np.ndarray, alt_bins: np.ndarray, alt: np.ndarray) -> np.ndarray:
@@ -124,10 +139,16 @@ def evaluate_density(
         dataset: a data set from ``build_dataset``.
         cases: positional case indices to evaluate (default all).
         out_dir: when given, the contour + slices figure goes to ``out_dir/density_error.png``.
-        irreducible: also compute the ideal causal predictor's error
-            (``rhoguide.atmosphere.ideal_relative_error``, when that exists) at each case's
-            vehicle altitude (tabulated on 1 km bins, ``irreducible_samples`` Monte Carlo
-            draws, perturbation scale from the data set's campaign config, default 2).
+        irreducible: also compute the irreducible error of the ideal causal predictor
+            (``irreducible_pct``, ``irreducible_step_pct``): it knows each case's mean profile
+            and the truth exactly at every altitude measured so far, at the data set's 1 Hz
+            samples, and predicts the rest by conditional median
+            (``rhoguide.atmosphere.sampled_ideal_relative_error``; ``irreducible_samples``
+            Monte Carlo draws, perturbation scale from the data set's campaign config, default
+            2). Between two samples the bridge error remains, so no estimator fed these
+            measurements reaches 0 at flown altitudes. The continuous-profile version
+            (``ideal_relative_error``: zero at and above the vehicle) goes to
+            ``extra["irreducible_continuous_at_guidance_start_pct"]``.
     """
     import torch
 
@@ -161,23 +182,42 @@ def evaluate_density(
         error_pct = err_sum / count[:, None]
     error_pct[count == 0] = np.nan
     has_gs = gs >= 0
-    want_irreducible, irreducible, irr_step = irreducible, None, None
+    want_irreducible = irreducible
+    alt = feats[:, :, 0] - _r_mars()  # (n, T), NaN padded
+    valid = np.arange(t_max)[None, :] < lengths[:, None]
+    alt = np.where(valid, alt, np.nan)
+    irreducible, irr_step, extra = None, None, {}
     if want_irreducible:
-        rps = np.nanmean(np.atleast_1d(_rpscale(ds)))
-        alt_bins = np.arange(0.0, 140e3 + 1.0, 1e3)
-        tab = _irreducible_table(float(rps), alt_bins, irreducible_samples)
-        if tab is not None:
-            alt = feats[:, :, 0] - _r_mars()  # (n, T), NaN padded
-            valid = np.arange(t_max)[None, :] < lengths[:, None]
-            per = _lookup(tab, alt_bins, np.nan_to_num(alt, nan=0.0))  # (n, T, 39)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                irr_step = np.where(valid[:, :, None], per, 0.0).sum(axis=0) / count[:, None]
-            irr_step[count == 0] = np.nan
-            if has_gs.any():
-                rows = np.flatnonzero(has_gs)
-                irreducible = per[rows, gs[rows]].mean(axis=0)
-            else:
-                irreducible = None
+        rps = float(np.nanmean(np.atleast_1d(_rpscale(ds))))
+        per = _sampled_irreducible(rps, alt, irreducible_samples)  # (n, T, 39)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            irr_step = np.where(valid[:, :, None], per, 0.0).sum(axis=0) / count[:, None]
+        irr_step[count == 0] = np.nan
+        if has_gs.any():
+            rows = np.flatnonzero(has_gs)
+            irreducible = per[rows, gs[rows]].mean(axis=0)
+            alt_bins = np.arange(0.0, 140e3 + 1.0, 1e3)
+            tab = _irreducible_table(rps, alt_bins, irreducible_samples)
+            if tab is not None:
+                cont = _lookup(tab, alt_bins, alt[rows, gs[rows]])
+                extra["irreducible_continuous_at_guidance_start_pct"] = [
+                    round(float(v), 6) for v in cont.mean(axis=0)
+                ]
+            extra["perturbation_scale"] = rps
+    if has_gs.any():
+        rows = np.flatnonzero(has_gs)
+        h_gs = alt[rows, gs[rows]]
+        flown = TARGET_ALTITUDES_M[None, :] >= h_gs[:, None]  # (n_gs, 39) reconstruction
+        e_gs = at_gs[rows]
+        extra["median_guidance_start_altitude_km"] = float(np.median(h_gs) / 1e3)
+        extra["reconstruction_at_guidance_start_pct"] = float(np.mean(e_gs[flown]))
+        extra["prediction_at_guidance_start_pct"] = float(np.mean(e_gs[~flown]))
+        if irreducible is not None:
+            p_gs = per[rows, gs[rows]]
+            extra["irreducible_reconstruction_at_guidance_start_pct"] = float(
+                np.mean(p_gs[flown]))
+            extra["irreducible_prediction_at_guidance_start_pct"] = float(
+                np.mean(p_gs[~flown]))
     ev = DensityEvaluation(
         altitude_m=TARGET_ALTITUDES_M.copy(), step_index=np.arange(t_max), error_pct=error_pct,
         count=count,
@@ -185,7 +225,8 @@ def evaluate_density(
         else np.full(n_alt, np.nan),
         at_end_pct=np.nanmean(at_end, axis=0), n_cases=n, irreducible_pct=irreducible,
         irreducible_step_pct=irr_step,
-        extra={"median_guidance_start_step": int(np.median(gs[has_gs])) if has_gs.any() else -1},
+        extra={"median_guidance_start_step": int(np.median(gs[has_gs])) if has_gs.any() else -1,
+               **extra},
     )
     if out_dir is not None:
         out = Path(out_dir)

@@ -29,6 +29,14 @@ from rhoguide._io import write_json_atomic
 from rhoguide.learning.dataset import open_dataset, split
 from rhoguide.learning.model import DensityLSTM, load_checkpoint, save_checkpoint
 
+#: Loss weightings of ``TrainConfig.loss_weighting``.
+LOSS_WEIGHTINGS: tuple[str, ...] = ("uniform", "information")
+#: Floor added to the conditional variance in the "information" weighting: caps an element's
+#: weight at 1/0.05 = 20x that of a target with no information (v = 1). 0.05 is about the
+#: bridge variance half-way between 1 Hz samples 0.8 km apart (L = 8.1 km), the closest the
+#: data's samples come at 60-80 km, so no element weighs more than the data can resolve.
+LOSS_WEIGHT_FLOOR: float = 0.05
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -49,8 +57,19 @@ class TrainConfig:
     #: torch intra-op CPU threads during training (None: leave torch's setting). On a
     #: loaded 2-core machine 2 threads were measured 8-20x slower than 1 for hidden 64.
     num_threads: int | None = None
+    #: "uniform": the paper's masked MSE, every valid (step, altitude) alike. "information":
+    #: each element weighted by 1 / (v + LOSS_WEIGHT_FLOOR), v the conditional variance of the
+    #: truth's perturbation there given the altitudes measured so far
+    #: (``rhoguide.atmosphere.sampled_conditional_variance``): a function of the inputs only,
+    #: it is the Gaussian likelihood's weighting when the residual variance is known, and keeps
+    #: the irreducible error ahead of the vehicle from drowning the reconstruction behind it.
+    loss_weighting: str = "uniform"
 
     def __post_init__(self) -> None:
+        if self.loss_weighting not in LOSS_WEIGHTINGS:
+            raise ValueError(
+                f"loss_weighting must be one of {LOSS_WEIGHTINGS}, got {self.loss_weighting!r}"
+            )
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device must be auto, cpu or cuda, got {self.device!r}")
         for name in ("epochs", "batch_size", "hidden", "layers", "n_train"):
@@ -85,18 +104,32 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
-def sequence_loss(pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+def sequence_loss(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    lengths: torch.Tensor,
+    weight: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Masked MSE: mean over the valid steps (t < length) and the outputs.
+
+    Padding + mask rather than packed sequences: packing was measured 17x slower for
+    ``nn.LSTM`` on this CPU (DESIGN s.5), and batches grouped by length keep the padding small.
 
     Args:
         pred: (B, T, M) normalised predictions at every step.
         target: (B, M) normalised targets (the profile is the same at every step).
         lengths: (B,) valid steps per sequence.
+        weight: optional (B, T, M) element weights; the loss is then the weighted mean
+            sum(w se) / sum(w) over the valid elements.
     """
     mask = torch.arange(pred.shape[1], device=pred.device)[None, :] < lengths[:, None]
-    se = ((pred - target[:, None, :]) ** 2).mean(dim=-1)
-    se = torch.where(mask, se, torch.zeros((), dtype=se.dtype, device=se.device))
-    return se.sum() / mask.sum().clamp_min(1)
+    zero = torch.zeros((), dtype=pred.dtype, device=pred.device)
+    sq = (pred - target[:, None, :]) ** 2
+    if weight is None:
+        se = torch.where(mask, sq.mean(dim=-1), zero)
+        return se.sum() / mask.sum().clamp_min(1)
+    w = torch.where(mask[:, :, None], weight[:, : pred.shape[1]], zero)
+    return (w * sq).sum() / w.sum().clamp_min(1e-12)
 
 
 @dataclass
@@ -105,14 +138,38 @@ class _Split:
     y: torch.Tensor  # (N, M) normalised float32
     lengths: torch.Tensor  # (N,) int64 (on device)
     lengths_np: np.ndarray
+    w: torch.Tensor | None = None  # (N, T, M) loss weights, or None for uniform
 
 
-def _prepare(model: DensityLSTM, ds: xr.Dataset, device: torch.device) -> _Split:
+def loss_weights(ds: xr.Dataset, weighting: str = "information") -> np.ndarray | None:
+    """Element weights (case, step, target) of ``TrainConfig.loss_weighting`` (None: uniform).
+
+    Computed from the measured altitudes only (feature ``r``), never from the targets.
+    """
+    if weighting == "uniform":
+        return None
+    if weighting != "information":
+        raise ValueError(f"loss_weighting must be one of {LOSS_WEIGHTINGS}, got {weighting!r}")
+    from rhoguide.atmosphere import sampled_conditional_variance
+    from rhoguide.constants import R_MARS
+    from rhoguide.learning.dataset import TARGET_ALTITUDES_M
+
+    alt = np.asarray(ds["features"].values[..., 0], dtype=np.float64) - R_MARS
+    lengths = np.asarray(ds["length"].values).astype(np.int64)
+    alt = np.where(np.arange(alt.shape[1])[None, :] < lengths[:, None], alt, np.nan)
+    v = sampled_conditional_variance(TARGET_ALTITUDES_M, alt)
+    return (1.0 / (v + LOSS_WEIGHT_FLOOR)).astype(np.float32)
+
+
+def _prepare(
+    model: DensityLSTM, ds: xr.Dataset, device: torch.device, weighting: str = "uniform"
+) -> _Split:
     x = model.normalise_features(np.asarray(ds["features"].values, dtype=np.float64))
     y = model.normalise_targets(np.asarray(ds["eta"].values, dtype=np.float64))
     lengths_np = np.asarray(ds["length"].values).astype(np.int64)
+    w = loss_weights(ds, weighting)
     return _Split(x.to(device), y.to(device), torch.as_tensor(lengths_np, device=device),
-                  lengths_np)
+                  lengths_np, None if w is None else torch.as_tensor(w, device=device))
 
 
 def _batches(
@@ -132,10 +189,13 @@ def _batches(
     yield from chunks
 
 
-def _batch(data: _Split, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _batch(
+    data: _Split, idx: np.ndarray
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     t_max = int(data.lengths_np[idx].max())
     it = torch.as_tensor(idx, device=data.x.device)
-    return data.x[it, :t_max], data.y[it], data.lengths[it]
+    w = None if data.w is None else data.w[it, :t_max]
+    return data.x[it, :t_max], data.y[it], data.lengths[it], w
 
 
 def evaluate_loss(model: DensityLSTM, data: _Split, batch_size: int = 256) -> float:
@@ -145,9 +205,11 @@ def evaluate_loss(model: DensityLSTM, data: _Split, batch_size: int = 256) -> fl
     total, steps = 0.0, 0
     with torch.inference_mode():
         for idx in _batches(data.lengths_np, batch_size, None):
-            x, y, ln = _batch(data, idx)
-            n_steps = int(ln.sum())
-            total += float(sequence_loss(model.normalised_forward(x), y, ln)) * n_steps
+            x, y, ln, w = _batch(data, idx)
+            n_steps = int(ln.sum()) if w is None else float(
+                (w * (torch.arange(w.shape[1], device=w.device)[None, :, None]
+                      < ln[:, None, None])).sum())
+            total += float(sequence_loss(model.normalised_forward(x), y, ln, w)) * n_steps
             steps += n_steps
     model.train(was_training)
     return total / max(steps, 1)
@@ -281,7 +343,8 @@ def train(
             history = {k: list(v) for k, v in obj["history"].items()}
             start, best_val, best_epoch = obj["epoch"], obj["best_val_loss"], obj["best_epoch"]
 
-        train_data, val_data = _prepare(model, tr, device), _prepare(model, va, device)
+        train_data = _prepare(model, tr, device, config.loss_weighting)
+        val_data = _prepare(model, va, device, config.loss_weighting)
         split_info = {
             "seed": config.seed, "n_train": config.n_train, "n_val": config.n_val,
             "dataset_id": str(ds.attrs.get("dataset_id", "")),
@@ -299,9 +362,9 @@ def train(
                 model.train()
                 total, steps = 0.0, 0
                 for idx in _batches(train_data.lengths_np, config.batch_size, gen):
-                    x, y, ln = _batch(train_data, idx)
+                    x, y, ln, w = _batch(train_data, idx)
                     opt.zero_grad(set_to_none=True)
-                    loss = sequence_loss(model.normalised_forward(x), y, ln)
+                    loss = sequence_loss(model.normalised_forward(x), y, ln, w)
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip_norm)
                     opt.step()
