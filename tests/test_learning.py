@@ -58,9 +58,9 @@ def ds(cases):
     return build_dataset(cases)
 
 
-def _model(ds, hidden=16, layers=2, seed=0) -> DensityLSTM:
+def _model(ds, hidden=16, layers=2, seed=0, inputs="measured") -> DensityLSTM:
     torch.manual_seed(seed)
-    m = DensityLSTM(hidden=hidden, layers=layers)
+    m = DensityLSTM(hidden=hidden, layers=layers, inputs=inputs)
     m.fit_normalisation(ds["features"].values, ds["length"].values, ds["eta"].values)
     return m.eval()
 
@@ -119,8 +119,9 @@ def test_save_open_and_split(ds, tmp_path):
 
 
 # -- model, checkpoint ----------------------------------------------------------------------------
-def test_checkpoint_round_trip_in_fresh_process(ds, tmp_path):
-    m = _model(ds)
+@pytest.mark.parametrize("inputs", ["measured", "deviation"])
+def test_checkpoint_round_trip_in_fresh_process(ds, tmp_path, inputs):
+    m = _model(ds, inputs=inputs)
     x = ds["features"].values[:4]
     ref = m.predict(x)
     path = save_checkpoint(tmp_path / "m.pt", m, {"note": "t"}, epoch=5,
@@ -146,14 +147,46 @@ def test_checkpoint_round_trip_in_fresh_process(ds, tmp_path):
         assert torch.equal(v, m2.state_dict()[k]), k
 
 
+def test_deviation_input_removes_the_altitude_trend(ds):
+    from rhoguide.learning.model import density_deviation, measured_log_density
+
+    m = _model(ds, inputs="deviation")
+    assert m.config.n_inputs == 11 and m.lstms[0].input_size == 11
+    x, lengths = ds["features"].values, ds["length"].values
+    valid = np.arange(x.shape[1])[None, :] < lengths[:, None]
+    d = density_deviation(x, m.reference.numpy())[valid]
+    raw = measured_log_density(x)[valid]
+    # the measured log density spans decades over the flight; its deviation from the fitted
+    # trend is the case-to-case signal only: at least 5x less spread, and centred (the trend
+    # is the bin mean, so the mean deviation is the linear-interpolation residual only)
+    assert np.std(d) < 0.2 * np.std(raw)
+    assert abs(np.mean(d)) < 0.1 * np.std(d)
+    with pytest.raises(ValueError, match="inputs"):
+        DensityLSTM(inputs="nope")
+
+
+def test_checkpoint_without_inputs_field_loads_as_measured(ds, tmp_path):
+    """Checkpoints written before ``ModelConfig.inputs`` existed load as the paper's inputs."""
+    m = _model(ds)
+    path = save_checkpoint(tmp_path / "old.pt", m)
+    obj = torch.load(path, weights_only=True)
+    del obj["model_config"]["inputs"]
+    torch.save(obj, path)
+    m2, _ = load_checkpoint(path)
+    assert m2.config.inputs == "measured"
+    x = ds["features"].values[:2]
+    np.testing.assert_array_equal(m2.predict(x), m.predict(x))
+
+
 # -- streaming inference --------------------------------------------------------------------------
-@pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_numpy_stepper_matches_full_sequence(ds, dtype):
+@pytest.mark.parametrize(("dtype", "inputs"), [(np.float64, "measured"), (np.float32, "measured"),
+                                               (np.float32, "deviation")])
+def test_numpy_stepper_matches_full_sequence(ds, dtype, inputs):
     # The reference is torch's float32 full-sequence forward, so either NumPy precision
     # differs by float32 rounding only: measured <= 2e-7 in eta (eta ~ 1.5) over 300 steps for
     # the trained quick model (DESIGN s.5: 3e-6). 1e-5 (the required match) is a 50x margin.
     tol = 1e-5
-    m = _model(ds, hidden=32)
+    m = _model(ds, hidden=32, inputs=inputs)
     n = 6
     x = ds["features"].values[:n]
     lengths = ds["length"].values[:n]

@@ -267,17 +267,7 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
     f5 = figures.plot_loss_curves(hist0["train_loss"], hist0["val_loss"],
                                   fig_dir / "fig5_loss.png")
     dens_json = json.loads((out / "density" / "density_error.json").read_text())
-    rows = ["| altitude (km) | LSTM at guidance start (%) | ideal (%) | LSTM at end (%) |",
-            "|---|---|---|---|"]
-    irr = dens_json.get("irreducible_at_guidance_start_pct") or [float("nan")] * 39
-    for h, a, b, c in zip(dens_json["altitude_km"], dens_json["at_guidance_start_pct"], irr,
-                          dens_json["at_end_pct"], strict=True):
-        rows.append(f"| {h:.0f} | {a:.2f} | {b:.2f} | {c:.2f} |")
-    sections.append(ReportSection(
-        "Density accuracy of the first network (Figs. 5-6)",
-        "Mean percent error of the density predicted from the measurements so far, on held-out "
-        "exponential-model cases, beside the irreducible error of the ideal causal predictor.",
-        table_md="\n".join(rows), figures=[f5, out / "density" / "density_error.png"]))
+    sections.append(_density_section(dens_json, [f5, out / "density" / "density_error.png"]))
 
     its = cur["iterations"]
     signed = {}
@@ -321,3 +311,39 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
                  environment=env)
     write_json_atomic(out / "tables.json", tables)
     return tables
+
+
+def _density_section(d: dict, figures: list[Path]) -> Any:
+    """Figs. 5-6: the network's density error beside the irreducible error of the ideal
+    predictor fed the same 1 Hz samples (and, for reference, the continuous-profile one)."""
+    from rhoguide.evaluation.report import ReportSection
+
+    nan = [float("nan")] * len(d["altitude_km"])
+    irr = d.get("irreducible_at_guidance_start_pct") or nan
+    cont = d.get("irreducible_continuous_at_guidance_start_pct") or nan
+    irr_end = d.get("irreducible_at_end_pct") or nan
+    rows = ["| altitude (km) | LSTM at guidance start (%) | ideal, 1 Hz samples (%) | ratio | "
+            "ideal, continuous profile (%) | LSTM at end (%) | ideal at end (%) |",
+            "|---|---|---|---|---|---|---|"]
+    for h, a, b, c, e, f in zip(d["altitude_km"], d["at_guidance_start_pct"], irr, cont,
+                                d["at_end_pct"], irr_end, strict=True):
+        rows.append(f"| {h:.0f} | {a:.2f} | {b:.2f} | {a / b:.2f} | {c:.2f} | {e:.2f} | "
+                    f"{f:.2f} |")
+    text = (
+        "Mean percent error of the density predicted from the measurements so far, on held-out "
+        "exponential-model cases, beside the irreducible error of the ideal causal predictor "
+        "that knows each case's mean profile and the truth at every altitude measured so far "
+        "(1 Hz samples; between two samples the truth's Gauss-Markov perturbation keeps a "
+        "bridge error). The continuous-profile column assumes the whole profile above the "
+        "vehicle known, which no 1 Hz estimator can reach.")
+    if "reconstruction_at_guidance_start_pct" in d:
+        text += (
+            f" At guidance start (median altitude {d['median_guidance_start_altitude_km']:.1f} km)"
+            f": altitudes already flown {d['reconstruction_at_guidance_start_pct']:.2f} % "
+            f"(ideal {d.get('irreducible_reconstruction_at_guidance_start_pct', float('nan')):.2f}"
+            f" %), altitudes ahead {d['prediction_at_guidance_start_pct']:.2f} % (ideal "
+            f"{d.get('irreducible_prediction_at_guidance_start_pct', float('nan')):.2f} %); "
+            "largest ratio to the ideal "
+            f"{d.get('max_ratio_to_irreducible_at_guidance_start') or float('nan'):.2f}.")
+    return ReportSection("Density accuracy of the first network (Figs. 5-6)", text,
+                         table_md="\n".join(rows), figures=figures)

@@ -193,6 +193,9 @@ def evaluate_density(
         with np.errstate(invalid="ignore", divide="ignore"):
             irr_step = np.where(valid[:, :, None], per, 0.0).sum(axis=0) / count[:, None]
         irr_step[count == 0] = np.nan
+        extra["irreducible_at_end_pct"] = [
+            round(float(v), 6) for v in per[np.arange(n), lengths - 1].mean(axis=0)
+        ]
         if has_gs.any():
             rows = np.flatnonzero(has_gs)
             irreducible = per[rows, gs[rows]].mean(axis=0)

@@ -8,11 +8,12 @@ at small N); ``TorchLSTMStepper`` is kept for comparison (``benchmarks/bench_lst
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import numpy as np
 
-from rhoguide.learning.model import DensityLSTM
+from rhoguide.learning.model import DensityLSTM, model_inputs
 
 
 def _sigmoid(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -48,6 +49,8 @@ class NumpyLSTMStepper:
             self._b.append(b.astype(dt))
         self._w_out = model.head.weight.detach().cpu().double().numpy().T.astype(dt)
         self._b_out = model.head.bias.detach().cpu().double().numpy().astype(dt)
+        ref = model.reference.cpu().numpy().copy() if model.config.inputs == "deviation" else None
+        self._inputs = partial(model_inputs, inputs=model.config.inputs, reference=ref)
         self._f_mean = model.feature_mean.cpu().numpy().astype(np.float64)
         self._f_std = model.feature_std.cpu().numpy().astype(np.float64)
         self._t_mean = model.target_mean.cpu().numpy().astype(np.float64)
@@ -85,7 +88,7 @@ class NumpyLSTMStepper:
     def step(self, x_raw: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
         """Feed one raw measurement row per case ``(N, 10)``; only ``active`` rows advance.
         Returns eta ``(N, 39)`` (float64; inactive rows keep their last output)."""
-        x_raw = np.asarray(x_raw, dtype=np.float64)
+        x_raw = self._inputs(np.asarray(x_raw, dtype=np.float64))
         xn = np.nan_to_num((x_raw - self._f_mean) / self._f_std, nan=0.0).astype(self.dtype)
         if active is None or bool(np.all(active)):
             self.eta = self._advance(xn, self.h, self.c)

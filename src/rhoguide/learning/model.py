@@ -20,6 +20,19 @@ CHECKPOINT_FORMAT = "rhoguide-density-lstm"
 CHECKPOINT_VERSION = 1
 
 
+#: ``ModelConfig.inputs``: "measured" feeds the 10 measurements (the paper); "deviation" also
+#: feeds d = log10(P02 / (K V^2)) - m(h), the measured log density less its training-mean trend
+#: m(h) over altitude (see ``density_deviation``).
+INPUTS: tuple[str, ...] = ("measured", "deviation")
+#: Hypersonic limit of P02 / (rho V^2) behind a normal shock for gamma = 1.28 (the test of
+#: ``rhoguide.dynamics.shock`` checks it): log10(P02 / (K V^2)) is the measured log density.
+P02_LIMIT = 0.9403
+#: Altitude grid of the deviation feature's reference trend m(h): -5..200 km every 1 km.
+REFERENCE_H0_M, REFERENCE_DH_M, REFERENCE_COUNT = -5e3, 1e3, 206
+
+_I_R, _I_V, _I_P02 = 0, 3, 9  # rhoguide.sensors.FEATURES: r, V, log10_p02
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     n_features: int = N_FEATURES
@@ -27,6 +40,73 @@ class ModelConfig:
     layers: int = 2
     dropout: float = 0.2
     n_outputs: int = 39
+    inputs: str = "measured"
+
+    @property
+    def n_inputs(self) -> int:
+        return self.n_features + (1 if self.inputs == "deviation" else 0)
+
+
+def measured_log_density(features: np.ndarray) -> np.ndarray:
+    """log10 of the density sensed through P02 (hypersonic limit), from raw features (..., 10)."""
+    x = np.asarray(features, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return x[..., _I_P02] - 2.0 * np.log10(x[..., _I_V]) - np.log10(P02_LIMIT)
+
+
+def _reference_index(alt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    u = np.clip((alt - REFERENCE_H0_M) / REFERENCE_DH_M, 0.0, REFERENCE_COUNT - 1.0)
+    i = np.minimum(np.floor(np.nan_to_num(u)).astype(np.int64), REFERENCE_COUNT - 2)
+    return i, u - i
+
+
+def density_deviation(features: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """The "deviation" input d = measured_log_density - m(h), m linear on the reference grid.
+
+    Removing the trend (about 6 decades over the flight) leaves the case's dust, wave and
+    perturbation signal, slowly varying in altitude (8 km correlation), which the network then
+    stores at each target altitude without having to cancel two large inputs against each
+    other to 1e-3.
+    """
+    from rhoguide.constants import R_MARS
+
+    x = np.asarray(features, dtype=np.float64)
+    i, w = _reference_index(x[..., _I_R] - R_MARS)
+    ref = np.asarray(reference, dtype=np.float64)
+    return measured_log_density(x) - (ref[i] * (1.0 - w) + ref[i + 1] * w)
+
+
+def fit_reference(features: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """m(h): the mean measured log density per 1 km altitude bin over the valid steps of a
+    training split, linearly interpolated across empty bins and held beyond the data."""
+    from rhoguide.constants import R_MARS
+
+    x = np.asarray(features, dtype=np.float64)
+    valid = np.arange(x.shape[1])[None, :] < np.asarray(lengths)[:, None]
+    alt = (x[..., _I_R] - R_MARS)[valid]
+    lrho = measured_log_density(x)[valid]
+    ok = np.isfinite(alt) & np.isfinite(lrho)
+    if not ok.any():
+        raise ValueError("no valid steps to fit the deviation reference on")
+    k = np.rint((alt[ok] - REFERENCE_H0_M) / REFERENCE_DH_M).astype(np.int64)
+    k = np.clip(k, 0, REFERENCE_COUNT - 1)
+    total = np.bincount(k, lrho[ok], REFERENCE_COUNT)
+    count = np.bincount(k, None, REFERENCE_COUNT)
+    have = count > 0
+    grid = np.arange(REFERENCE_COUNT, dtype=np.float64)
+    return np.interp(grid, grid[have], total[have] / count[have])
+
+
+def model_inputs(features: np.ndarray, inputs: str, reference: np.ndarray | None) -> np.ndarray:
+    """Raw features (..., 10) -> the network's raw inputs (..., n_inputs), float64."""
+    x = np.asarray(features, dtype=np.float64)
+    if inputs == "measured":
+        return x
+    if inputs == "deviation":
+        if reference is None:
+            raise ValueError("inputs='deviation' needs the fitted reference trend")
+        return np.concatenate([x, density_deviation(x, reference)[..., None]], axis=-1)
+    raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
 
 
 def normalisation_stats(
@@ -70,18 +150,24 @@ class DensityLSTM(nn.Module):
         layers: int = 2,
         dropout: float = 0.2,
         n_outputs: int = 39,
+        inputs: str = "measured",
     ) -> None:
         super().__init__()
-        self.config = ModelConfig(n_features, hidden, layers, dropout, n_outputs)
-        sizes = [n_features] + [hidden] * layers
+        if inputs not in INPUTS:
+            raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
+        self.config = ModelConfig(n_features, hidden, layers, dropout, n_outputs, inputs)
+        n_in = self.config.n_inputs
+        sizes = [n_in] + [hidden] * layers
         self.lstms = nn.ModuleList(
             nn.LSTM(sizes[i], hidden, num_layers=1, batch_first=True) for i in range(layers)
         )
         self.drops = nn.ModuleList(nn.Dropout(dropout) for _ in range(layers))
         self.head = nn.Linear(hidden, n_outputs)
         f64 = torch.float64
-        self.register_buffer("feature_mean", torch.zeros(n_features, dtype=f64))
-        self.register_buffer("feature_std", torch.ones(n_features, dtype=f64))
+        self.register_buffer("feature_mean", torch.zeros(n_in, dtype=f64))
+        self.register_buffer("feature_std", torch.ones(n_in, dtype=f64))
+        if inputs == "deviation":
+            self.register_buffer("reference", torch.zeros(REFERENCE_COUNT, dtype=f64))
         self.register_buffer("target_mean", torch.zeros(n_outputs, dtype=f64))
         self.register_buffer("target_std", torch.ones(n_outputs, dtype=f64))
 
@@ -105,11 +191,25 @@ class DensityLSTM(nn.Module):
     def fit_normalisation(
         self, features: np.ndarray, lengths: np.ndarray, targets: np.ndarray
     ) -> None:
-        """Compute and store the normaliser from a training split."""
-        self.set_normalisation(*normalisation_stats(features, lengths, targets))
+        """Compute and store the normaliser (and the deviation reference) from a training
+        split of raw features."""
+        if self.config.inputs == "deviation":
+            self.reference.copy_(torch.as_tensor(fit_reference(features, lengths)))
+        inputs = self.inputs_numpy(features)
+        self.set_normalisation(*normalisation_stats(inputs, lengths, targets))
+
+    def inputs_numpy(self, x_raw: np.ndarray) -> np.ndarray:
+        """Raw features (..., n_features) -> the network's raw inputs (..., n_inputs)."""
+        ref = self.reference.cpu().numpy() if self.config.inputs == "deviation" else None
+        return model_inputs(x_raw, self.config.inputs, ref)
 
     def normalise_features(self, x_raw: torch.Tensor | np.ndarray) -> torch.Tensor:
-        """Raw features (..., n_features) -> normalised float32 (computed in float64; NaN -> 0)."""
+        """Raw features (..., n_features) -> normalised float32 inputs (computed in float64;
+        NaN -> 0), derived inputs appended first (``ModelConfig.inputs``)."""
+        if self.config.inputs != "measured":
+            if isinstance(x_raw, torch.Tensor):
+                x_raw = x_raw.detach().cpu().numpy()
+            x_raw = self.inputs_numpy(x_raw)
         x = torch.as_tensor(x_raw, device=self.feature_mean.device).to(torch.float64)
         xn = (x - self.feature_mean) / self.feature_std
         return torch.nan_to_num(xn, nan=0.0).to(torch.float32)

@@ -27,7 +27,7 @@ import xarray as xr
 
 from rhoguide._io import write_json_atomic
 from rhoguide.learning.dataset import open_dataset, split
-from rhoguide.learning.model import DensityLSTM, load_checkpoint, save_checkpoint
+from rhoguide.learning.model import INPUTS, DensityLSTM, load_checkpoint, save_checkpoint
 
 #: Loss weightings of ``TrainConfig.loss_weighting``.
 LOSS_WEIGHTINGS: tuple[str, ...] = ("uniform", "information")
@@ -64,8 +64,13 @@ class TrainConfig:
     #: it is the Gaussian likelihood's weighting when the residual variance is known, and keeps
     #: the irreducible error ahead of the vehicle from drowning the reconstruction behind it.
     loss_weighting: str = "uniform"
+    #: network inputs (``rhoguide.learning.model.INPUTS``): "measured" (the paper's 10) or
+    #: "deviation" (plus the measured log density less its training-mean altitude trend)
+    inputs: str = "measured"
 
     def __post_init__(self) -> None:
+        if self.inputs not in INPUTS:
+            raise ValueError(f"inputs must be one of {INPUTS}, got {self.inputs!r}")
         if self.loss_weighting not in LOSS_WEIGHTINGS:
             raise ValueError(
                 f"loss_weighting must be one of {LOSS_WEIGHTINGS}, got {self.loss_weighting!r}"
@@ -300,7 +305,8 @@ def train(
     ds = dataset if isinstance(dataset, xr.Dataset) else open_dataset(dataset)
     if init_model is not None:
         mc = init_model.config
-        config = replace(config, hidden=mc.hidden, layers=mc.layers, dropout=mc.dropout)
+        config = replace(config, hidden=mc.hidden, layers=mc.layers, dropout=mc.dropout,
+                         inputs=mc.inputs)
     n_case = ds.sizes["case"]
     if config.n_train + config.n_val > n_case:
         raise ValueError(
@@ -315,7 +321,7 @@ def train(
         gen = torch.Generator().manual_seed(config.seed)
         model = DensityLSTM(
             n_features=ds.sizes["feature"], hidden=config.hidden, layers=config.layers,
-            dropout=config.dropout, n_outputs=ds.sizes["target_altitude"],
+            dropout=config.dropout, n_outputs=ds.sizes["target_altitude"], inputs=config.inputs,
         )
         if init_model is not None:
             model.load_state_dict(init_model.state_dict())
