@@ -73,7 +73,8 @@ def density_deviation(features: np.ndarray, reference: np.ndarray) -> np.ndarray
     x = np.asarray(features, dtype=np.float64)
     i, w = _reference_index(x[..., _I_R] - R_MARS)
     ref = np.asarray(reference, dtype=np.float64)
-    return measured_log_density(x) - (ref[i] * (1.0 - w) + ref[i + 1] * w)
+    d = measured_log_density(x) - (ref[i] * (1.0 - w) + ref[i + 1] * w)
+    return np.where(np.isfinite(d), d, np.nan)  # no measurement (V = 0, padding): NaN -> 0 later
 
 
 def fit_reference(features: np.ndarray, lengths: np.ndarray) -> np.ndarray:
