@@ -55,7 +55,8 @@ class StudyPreset:
 
 def _quick() -> StudyPreset:
     train = TrainConfig(epochs=250, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2,
-                        dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=1)
+                        dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=1,
+                        inputs="deviation")
     cur = CurriculumConfig(cases=2000, seed=100, train=train, retrain_epochs=60,
                            max_iterations=5, min_iterations=2, tolerance=0.03)
     return StudyPreset("quick", cur, compare_cases=2000, noisy_epochs=40,
@@ -78,6 +79,11 @@ def _paper() -> StudyPreset:
 #: optimiser steps on the smaller split); at most 5 curriculum iterations instead of "until
 #: converged" (the paper needed 13); one torch thread (two spin-wait on a busy 2-core CPU,
 #: measured 8-20x slower). Physics, guidance, dispersions, noise and statistics are the paper's.
+#: quick also feeds the network the "deviation" input (the measured log density less its
+#: altitude trend, ``rhoguide.learning.model.INPUTS``): on the same 2000-case data and split
+#: after 250 epochs it lowered the mean error at guidance start from 9.25 to 8.71 % at the
+#: altitudes ahead (ideal 7.65) and from 15.0 to 12.8 % at those flown (ideal 5.5), and at the
+#: end of flight from 8.2 to 7.1 %. paper keeps the paper's 10 inputs.
 PRESETS: dict[str, Callable[[], StudyPreset]] = {"quick": _quick, "paper": _paper}
 
 

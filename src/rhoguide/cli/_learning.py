@@ -55,6 +55,12 @@ def train_cmd(
     seed: Annotated[int | None, typer.Option("--seed", help="override the preset seed")] = None,
     n_train: Annotated[int | None, typer.Option("--n-train", help="override")] = None,
     n_val: Annotated[int | None, typer.Option("--n-val", help="override")] = None,
+    inputs: Annotated[str | None, typer.Option("--inputs", help=(
+        "measured (the paper's 10) | deviation (plus the measured log density less its "
+        "altitude trend); default: the preset's"))] = None,
+    loss_weighting: Annotated[str | None, typer.Option("--loss-weighting", help=(
+        "uniform (the paper's) | information (1/(v + 0.05), v the truth's conditional "
+        "variance given the altitudes measured); default: the preset's"))] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
 ) -> None:
     """Train the density LSTM; writes OUT/last.pt, OUT/best.pt, OUT/history.json, OUT/loss.png."""
@@ -65,9 +71,17 @@ def train_cmd(
         raise ConfigError(f"--preset = {preset!r}: allowed {', '.join(sorted(PRESETS))}")
     if device not in ("auto", "cpu", "cuda"):
         raise ConfigError(f"--device = {device!r}: allowed auto, cpu, cuda")
+    from rhoguide.learning.model import INPUTS
+    from rhoguide.learning.train import LOSS_WEIGHTINGS
+
+    if inputs is not None and inputs not in INPUTS:
+        raise ConfigError(f"--inputs = {inputs!r}: allowed {', '.join(INPUTS)}")
+    if loss_weighting is not None and loss_weighting not in LOSS_WEIGHTINGS:
+        raise ConfigError(
+            f"--loss-weighting = {loss_weighting!r}: allowed {', '.join(LOSS_WEIGHTINGS)}")
     try:
         cfg = get_preset(preset, epochs=epochs, device=device, seed=seed, n_train=n_train,
-                         n_val=n_val)
+                         n_val=n_val, inputs=inputs, loss_weighting=loss_weighting)
         result = train(dataset, cfg, out, resume=resume, progress=progress)
     except (ValueError, RuntimeError) as exc:
         raise ConfigError(str(exc)) from None

@@ -20,6 +20,8 @@ per epoch), val loss 1.09 -> 0.771, ``evaluate-density`` on the 100 test cases 6
 measured on the same data (best val loss, train time, machine shared with another run):
 1 layer x 64 0.774 (67 s); lr0 3e-3 0.742 (113 s); 120 epochs 0.744 (170 s); 2 x 128 0.759
 (216 s): none worth the time, so the preset keeps the paper's lr and 2 layers.
+quick also feeds the "deviation" input (``rhoguide.learning.model.INPUTS``; see
+``rhoguide.reproduce`` for what it gained); ``paper`` keeps the paper's 10 measurements.
 See ``benchmarks/bench_lstm.py`` for the per-epoch times at 4000 cases.
 """
 
@@ -36,7 +38,7 @@ PRESETS: dict[str, TrainConfig] = {
     ),
     "quick": TrainConfig(
         epochs=60, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2, dropout=0.2,
-        n_train=800, n_val=200, num_threads=1,
+        n_train=800, n_val=200, num_threads=1, inputs="deviation",
     ),
 }
 
