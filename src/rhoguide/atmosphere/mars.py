@@ -309,11 +309,20 @@ def ideal_relative_error(
     out = np.zeros(h.shape)
     for idx in zip(*np.nonzero(h < hv), strict=True):
         c = math.exp(-(hv[idx] - h[idx]) / correlation_length)
-        s = relative_sigma(h[idx])
-        true = 1.0 + split_deviation(c * zv + math.sqrt(1.0 - c * c) * e, s, rpscale)
-        pred = 1.0 + split_deviation(c * zv, s, rpscale)
-        out[idx] = 100.0 * float(np.mean(np.abs(pred - true) / true))
+        out[idx] = _median_error_pct(math.sqrt(1.0 - c * c), relative_sigma(h[idx]), rpscale,
+                                     zv, e)
     return out
+
+
+def _median_error_pct(
+    u: float, s: float, rpscale: float, z0: np.ndarray, e: np.ndarray
+) -> float:
+    """100 E|pred - true| / true for z = m + u e, m = sqrt(1 - u^2) z0 (z0, e ~ N(0, 1)), the
+    prediction being the conditional median 1 + x(m) of the density ratio true = 1 + x(z)."""
+    m = math.sqrt(max(1.0 - u * u, 0.0)) * z0
+    true = 1.0 + split_deviation(m + u * e, s, rpscale)
+    pred = 1.0 + split_deviation(m, s, rpscale)
+    return 100.0 * float(np.mean(np.abs(pred - true) / true))
 
 
 def sampled_conditional_variance(
@@ -389,12 +398,9 @@ def relative_error_given_variance(
     u = np.linspace(0.0, 1.0, int(check_range("n_table", n_table, 2, 10_000)))
     table = np.zeros((h.size, u.size))
     for k, hk in enumerate(h):
-        s = relative_sigma(hk)
+        s = float(relative_sigma(hk))
         for j, uj in enumerate(u[1:], start=1):
-            m = math.sqrt(1.0 - uj * uj) * z0
-            true = 1.0 + split_deviation(m + uj * e, s, rpscale)
-            pred = 1.0 + split_deviation(m, s, rpscale)
-            table[k, j] = 100.0 * float(np.mean(np.abs(pred - true) / true))
+            table[k, j] = _median_error_pct(float(uj), s, rpscale, z0, e)
     x = np.sqrt(v) * (u.size - 1)
     j = np.clip(np.floor(x).astype(np.int64), 0, u.size - 2)
     w = x - j
