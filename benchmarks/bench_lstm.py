@@ -24,13 +24,13 @@ from rhoguide.learning.presets import PRESETS
 from rhoguide.learning.train import sequence_loss
 
 
-def _model(hidden: int, layers: int = 2) -> DensityLSTM:
+def _model(hidden: int, layers: int = 2, inputs: str = "measured") -> DensityLSTM:
     torch.manual_seed(0)
-    return DensityLSTM(hidden=hidden, layers=layers).eval()
+    return DensityLSTM(hidden=hidden, layers=layers, inputs=inputs).eval()
 
 
-def bench_step(n: int, hidden: int, steps: int) -> dict[str, float]:
-    model = _model(hidden)
+def bench_step(n: int, hidden: int, steps: int, inputs: str = "measured") -> dict[str, float]:
+    model = _model(hidden, inputs=inputs)
     rng = np.random.default_rng(0)
     xs = rng.standard_normal((steps + 1, n, 10))
     active = np.ones(n, bool)
@@ -93,17 +93,20 @@ def main() -> None:
     ap.add_argument("--skip-step", action="store_true")
     ap.add_argument("--threads", type=int, default=0, help=(
         "torch intra-op threads (0: torch default); for NumPy's BLAS set OPENBLAS_NUM_THREADS"))
+    ap.add_argument("--inputs", default="measured", help=(
+        "network inputs of the streaming-step models: measured | deviation (the derived input "
+        "costs one log10 and one table lookup per case and step)"))
     a = ap.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, device {a.device}")
     if not a.skip_step:
-        print("\nstreaming step, us per case per step (2 layers)")
+        print(f"\nstreaming step, us per case per step (2 layers, inputs {a.inputs})")
         print(f"{'hidden':>6} {'N':>6} {'numpy f64':>10} {'numpy f32':>10} {'torch':>10}")
         for hidden in map(int, a.hidden.split(",")):
             for n in map(int, a.n.split(",")):
                 steps = max(5, min(a.steps, 20000 // max(n, 1) + 5))
-                r = bench_step(n, hidden, steps)
+                r = bench_step(n, hidden, steps, a.inputs)
                 print(f"{hidden:>6} {n:>6} {r['numpy64']:>10.2f} {r['numpy32']:>10.2f} "
                       f"{r['torch']:>10.2f}")
     if not a.skip_train:
