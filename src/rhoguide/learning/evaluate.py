@@ -182,12 +182,12 @@ def evaluate_density(
         error_pct = err_sum / count[:, None]
     error_pct[count == 0] = np.nan
     has_gs = gs >= 0
-    want_irreducible = irreducible
     alt = feats[:, :, 0] - _r_mars()  # (n, T), NaN padded
     valid = np.arange(t_max)[None, :] < lengths[:, None]
     alt = np.where(valid, alt, np.nan)
-    irreducible, irr_step, extra = None, None, {}
-    if want_irreducible:
+    bound, irr_step, extra = None, None, {}
+    per = np.empty(0)
+    if irreducible:
         rps = float(np.nanmean(np.atleast_1d(_rpscale(ds))))
         per = _sampled_irreducible(rps, alt, irreducible_samples)  # (n, T, 39)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -198,35 +198,32 @@ def evaluate_density(
         ]
         if has_gs.any():
             rows = np.flatnonzero(has_gs)
-            irreducible = per[rows, gs[rows]].mean(axis=0)
+            bound = per[rows, gs[rows]].mean(axis=0)
             alt_bins = np.arange(0.0, 140e3 + 1.0, 1e3)
             tab = _irreducible_table(rps, alt_bins, irreducible_samples)
-            if tab is not None:
-                cont = _lookup(tab, alt_bins, alt[rows, gs[rows]])
-                extra["irreducible_continuous_at_guidance_start_pct"] = [
-                    round(float(v), 6) for v in cont.mean(axis=0)
-                ]
-            extra["perturbation_scale"] = rps
+            cont = _lookup(tab, alt_bins, alt[rows, gs[rows]])
+            extra["irreducible_continuous_at_guidance_start_pct"] = [
+                round(float(v), 6) for v in cont.mean(axis=0)
+            ]
+        extra["perturbation_scale"] = rps
     if has_gs.any():
         rows = np.flatnonzero(has_gs)
         h_gs = alt[rows, gs[rows]]
         flown = TARGET_ALTITUDES_M[None, :] >= h_gs[:, None]  # (n_gs, 39) reconstruction
         e_gs = at_gs[rows]
         extra["median_guidance_start_altitude_km"] = float(np.median(h_gs) / 1e3)
-        extra["reconstruction_at_guidance_start_pct"] = float(np.mean(e_gs[flown]))
-        extra["prediction_at_guidance_start_pct"] = float(np.mean(e_gs[~flown]))
-        if irreducible is not None:
-            p_gs = per[rows, gs[rows]]
-            extra["irreducible_reconstruction_at_guidance_start_pct"] = float(
-                np.mean(p_gs[flown]))
-            extra["irreducible_prediction_at_guidance_start_pct"] = float(
-                np.mean(p_gs[~flown]))
+        parts = {"reconstruction": flown, "prediction": ~flown}
+        for name, sel in parts.items():
+            extra[f"{name}_at_guidance_start_pct"] = _mean_or_nan(e_gs[sel])
+            if bound is not None:
+                p_gs = per[rows, gs[rows]]
+                extra[f"irreducible_{name}_at_guidance_start_pct"] = _mean_or_nan(p_gs[sel])
     ev = DensityEvaluation(
         altitude_m=TARGET_ALTITUDES_M.copy(), step_index=np.arange(t_max), error_pct=error_pct,
         count=count,
         at_guidance_start_pct=np.nanmean(at_gs[has_gs], axis=0) if has_gs.any()
         else np.full(n_alt, np.nan),
-        at_end_pct=np.nanmean(at_end, axis=0), n_cases=n, irreducible_pct=irreducible,
+        at_end_pct=np.nanmean(at_end, axis=0), n_cases=n, irreducible_pct=bound,
         irreducible_step_pct=irr_step,
         extra={"median_guidance_start_step": int(np.median(gs[has_gs])) if has_gs.any() else -1,
                **extra},
@@ -237,6 +234,10 @@ def evaluate_density(
         alt_traj = feats[:n_trajectories, :, 0] - _r_mars()
         ev.figure = plot_error(ev, alt_traj, out / "density_error.png")
     return ev
+
+
+def _mean_or_nan(a: np.ndarray) -> float:
+    return float(np.mean(a)) if a.size else float("nan")
 
 
 def _r_mars() -> float:
