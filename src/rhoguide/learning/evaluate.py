@@ -250,7 +250,10 @@ def plot_error(ev: DensityEvaluation, trajectories_alt_m: np.ndarray, path: Path
     """Contour + slices via ``rhoguide.evaluation.figures.plot_density_error`` when present,
     else a plain matplotlib version."""
     gs_step = int(ev.extra.get("median_guidance_start_step", -1))
-    last = int(np.max(np.flatnonzero(ev.count > 0))) if (ev.count > 0).any() else 0
+    # the last slice: the latest step at which at least half of the cases are still in flight
+    # (beyond it the mean is over a handful of cases and says little)
+    enough = ev.count >= max(1.0, 0.5 * float(ev.count.max(initial=0)))
+    last = int(np.max(np.flatnonzero(enough))) if enough.any() else 0
     slices = sorted({0, max(gs_step, 0), last // 2, last})
     try:
         from rhoguide.evaluation.figures import plot_density_error
