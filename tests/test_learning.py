@@ -401,6 +401,10 @@ def test_cli_dataset_train_evaluate(cases, tmp_path):
     assert r.exit_code == 0, r.output
     d = json.loads(r.output.strip().splitlines()[-1])
     assert d["subset"] == "test" and d["n_cases"] == 96 - 48 - 16
+    r = run(app, ["evaluate-density", "--model", str(tmp_path / "run" / "best.pt"),
+                  "--dataset", str(dpath)])
+    assert r.exit_code == 0, r.output
+    assert "ratio" in r.output and len(r.output.splitlines()) >= 39 + 2
     r = run(app, ["train", "--dataset", str(dpath), "--preset", "nope"])
     assert r.exit_code == 2
 
