@@ -251,7 +251,9 @@ def test_more_samples_never_add_variance(samples) -> None:
     """Information only accumulates: v after step i+1 <= v after step i, and 0 <= v <= 1."""
     v = sampled_conditional_variance(np.arange(4, 81, 2) * KM, np.array(samples))
     assert ((v >= 0) & (v <= 1)).all()
-    assert (np.diff(v, axis=0) <= 1e-15).all()
+    # 1e-12: the bridge's sinh ratio for gaps of ~10 L rounds at a few 1e-15 (measured 1.9e-15
+    # when a new sample 1e-7 m from an old one replaces it)
+    assert (np.diff(v, axis=0) <= 1e-12).all()
 
 
 def test_sampled_ideal_error_matches_realised_bridge_estimates() -> None:

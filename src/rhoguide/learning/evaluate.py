@@ -247,52 +247,17 @@ def _r_mars() -> float:
 
 
 def plot_error(ev: DensityEvaluation, trajectories_alt_m: np.ndarray, path: Path) -> Path:
-    """Contour + slices via ``rhoguide.evaluation.figures.plot_density_error`` when present,
-    else a plain matplotlib version."""
+    """Fig. 6: contour + slices (``rhoguide._plotting.plot_density_error``)."""
     gs_step = int(ev.extra.get("median_guidance_start_step", -1))
     # the last slice: the latest step at which at least half of the cases are still in flight
     # (beyond it the mean is over a handful of cases and says little)
     enough = ev.count >= max(1.0, 0.5 * float(ev.count.max(initial=0)))
     last = int(np.max(np.flatnonzero(enough))) if enough.any() else 0
     slices = sorted({0, max(gs_step, 0), last // 2, last})
-    try:
-        from rhoguide.evaluation.figures import plot_density_error
-    except ImportError:
-        plot_density_error = None
-    if plot_density_error is not None:
-        plot_density_error(
-            ev.error_pct, ev.step_index, ev.altitude_m, path,
-            trajectories_alt_m=trajectories_alt_m, guidance_start_step=gs_step,
-            slices=slices, irreducible_pct=ev.irreducible_step_pct,
-        )
-        return path
-    import matplotlib
+    from rhoguide._plotting import plot_density_error
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4.5))
-    ok = ev.count > 0
-    z = np.log10(np.clip(ev.error_pct[ok].T, 1e-2, None))
-    cs = a0.contourf(ev.step_index[ok], ev.altitude_m / 1e3, z, levels=20, cmap="viridis")
-    fig.colorbar(cs, ax=a0, label="log10 mean error [%]")
-    for tr in trajectories_alt_m:
-        a0.plot(np.arange(tr.size), tr / 1e3, "r-", lw=0.4, alpha=0.6)
-    if gs_step >= 0:
-        a0.axvline(gs_step, color="w", lw=1.5)
-    a0.set_ylim(ev.altitude_m[0] / 1e3, ev.altitude_m[-1] / 1e3)
-    a0.set_xlabel("time step [s]")
-    a0.set_ylabel("altitude [km]")
-    for s in slices:
-        a1.semilogx(ev.error_pct[s], ev.altitude_m / 1e3, label=f"step {s}")
-    if ev.irreducible_step_pct is not None:
-        for s in slices:
-            a1.semilogx(ev.irreducible_step_pct[s], ev.altitude_m / 1e3, "k--", lw=0.8)
-    a1.set_xlabel("mean error [%]")
-    a1.set_ylabel("altitude [km]")
-    a1.grid(True, which="both", alpha=0.3)
-    a1.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return plot_density_error(
+        ev.error_pct, ev.step_index, ev.altitude_m, path,
+        trajectories_alt_m=trajectories_alt_m, guidance_start_step=gs_step,
+        slices=slices, irreducible_pct=ev.irreducible_step_pct,
+    )

@@ -252,32 +252,10 @@ def _set_rng_state(gen: torch.Generator, state: dict[str, Any]) -> None:
 
 
 def plot_losses(train_loss: list[float], val_loss: list[float], path: Path) -> Path | None:
-    """Loss curves via ``rhoguide.evaluation.figures.plot_loss_curves`` when that module
-    exists, else a plain matplotlib figure."""
-    try:
-        from rhoguide.evaluation.figures import plot_loss_curves
-    except ImportError:
-        plot_loss_curves = None
-    if plot_loss_curves is not None:
-        plot_loss_curves(train_loss, val_loss, path)
-        return path
-    import matplotlib
+    """Fig. 5: the loss curves (``rhoguide._plotting.plot_loss_curves``)."""
+    from rhoguide._plotting import plot_loss_curves
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ep = np.arange(1, len(train_loss) + 1)
-    ax.semilogy(ep, train_loss, label="training")
-    ax.semilogy(ep, val_loss, label="validation")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("loss (normalised MSE)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return plot_loss_curves(train_loss, val_loss, path)
 
 
 def train(
