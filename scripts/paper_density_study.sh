@@ -4,7 +4,8 @@
 # predictor. Every step resumes: rerun the script after an interruption and finished work is
 # kept (campaign shards, training epochs). About 40 s per epoch on one CPU core (5.5 h); pass
 # DEVICE=cuda on a GPU. OUT defaults to runs/paper. CASES, EPOCHS, N_TRAIN, N_VAL override the
-# paper's 6000 / 500 / 4000 / 1000 (for a smoke test).
+# paper's 6000 / 500 / 4000 / 1000 (for a smoke test); INPUTS=deviation adds the derived input
+# (use another OUT, or MODEL_DIR, to keep both networks).
 set -euo pipefail
 OUT=${OUT:-runs/paper}
 DEVICE=${DEVICE:-auto}
@@ -14,15 +15,17 @@ over=()
 [ -n "${EPOCHS:-}" ] && over+=(--epochs "$EPOCHS")
 [ -n "${N_TRAIN:-}" ] && over+=(--n-train "$N_TRAIN")
 [ -n "${N_VAL:-}" ] && over+=(--n-val "$N_VAL")
+[ -n "${INPUTS:-}" ] && over+=(--inputs "$INPUTS")  # deviation: the input beyond the paper
 if [ ! -f "$OUT/camp/cases.nc" ]; then
   resume=(); [ -f "$OUT/camp/config.json" ] && resume=(--resume)
   "$R" campaign --estimator exponential --cases "$CASES" --seed 11 --save-dataset \
     --out "$OUT/camp" "${resume[@]}" --no-progress
 fi
 [ -f "$OUT/data.nc" ] || "$R" dataset --from-campaign "$OUT/camp" --out "$OUT/data.nc"
-resume=(); [ -f "$OUT/model/last.pt" ] && resume=(--resume)
-"$R" train --dataset "$OUT/data.nc" --preset paper --device "$DEVICE" --out "$OUT/model" \
+MODEL_DIR=${MODEL_DIR:-$OUT/model}
+resume=(); [ -f "$MODEL_DIR/last.pt" ] && resume=(--resume)
+"$R" train --dataset "$OUT/data.nc" --preset paper --device "$DEVICE" --out "$MODEL_DIR" \
   "${resume[@]}" "${over[@]}" --no-progress
-"$R" evaluate-density --model "$OUT/model/best.pt" --dataset "$OUT/data.nc" \
-  --out "$OUT/density" --json > "$OUT/density_error.json"
-echo "wrote $OUT/density_error.json"
+"$R" evaluate-density --model "$MODEL_DIR/best.pt" --dataset "$OUT/data.nc" \
+  --out "$MODEL_DIR/density" --json > "$MODEL_DIR/density_error.json"
+echo "wrote $MODEL_DIR/density_error.json"
