@@ -16,6 +16,7 @@ from rhoguide.dynamics import (
     stagnation_pressure,
     state_derivative,
 )
+from rhoguide.dynamics.shock import hypersonic_pitot_factor
 from rhoguide.frames import cartesian_to_spherical, spherical_to_cartesian
 from rhoguide.mission import Mission
 from rhoguide.vehicle import Vehicle
@@ -301,8 +302,7 @@ def test_hypersonic_stagnation_pressure_is_094_rho_v2() -> None:
     [5.1984 / 5.12]^4.5714 * 2/2.28 = 1.0719 * 0.8772 = 0.9403 (DESIGN s.3: ~0.94).
     Finite-M corrections are O((g-1)/(g M^2)): +1.6 % at M = 5, < 0.1 % at M = 20;
     so within 2 % for M >= 5."""
-    g = GAMMA_MARS
-    k = ((g + 1) ** 2 / (4 * g)) ** (g / (g - 1)) * 2 / (g + 1)
+    k = hypersonic_pitot_factor(GAMMA_MARS)
     assert k == pytest.approx(0.9403, abs=5e-4)
     # through a real atmosphere: entry conditions of the mission between 80 and 20 km
     atm = MarsAtmosphere(dust=1.55, wave_offset=2.0, seed=1, rpscale=0.0,
@@ -316,4 +316,4 @@ def test_hypersonic_stagnation_pressure_is_094_rho_v2() -> None:
     np.testing.assert_allclose(ratio, 0.94, rtol=0.02)
     # and at M = 1e4 the limit itself to 1e-6 (corrections ~ 1e-9)
     pinf = stagnation_pressure(1.0, 1e4)
-    assert pinf / (g * 1e8) == pytest.approx(k, rel=1e-6)
+    assert pinf / (GAMMA_MARS * 1e8) == pytest.approx(k, rel=1e-6)

@@ -24,3 +24,10 @@ def stagnation_pressure(pressure, mach, gamma: float = GAMMA_MARS) -> np.ndarray
         (g + 1.0) / (2.0 * g * ms2 - (g - 1.0))
     ) ** (1.0 / (g - 1.0))
     return np.where(m2 >= 1.0, p01 * ratio, p01)
+
+
+def hypersonic_pitot_factor(gamma: float = GAMMA_MARS) -> float:
+    """lim_{M -> inf} P02 / (rho V^2) of :func:`stagnation_pressure` (Rayleigh pitot formula):
+    ((g + 1)^2 / (4 g))^(g / (g - 1)) * 2 / (g + 1); 0.9403 for g = 1.28."""
+    g = float(gamma)
+    return ((g + 1.0) ** 2 / (4.0 * g)) ** (g / (g - 1.0)) * 2.0 / (g + 1.0)

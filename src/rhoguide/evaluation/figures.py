@@ -42,9 +42,6 @@ ESTIMATOR_COLORS: dict[str, str] = {
 _CYCLE = ("tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 
 
-_figure = new_figure
-_save = save_figure
-
 __all__ = [
     "DPI",
     "ESTIMATOR_COLORS",
@@ -80,7 +77,7 @@ def plot_miss_scatter(results: Results, path: PathArg, *, title: str | None = No
     offset from the target [km] = ``-range_to_go_m`` (+ overshoot, - undershoot). The 2 km
     circle is drawn; the legend gives each estimator's fraction of ``miss_m <= 2 km``.
     """
-    fig, (ax,) = _figure(width=6.4, height=6.0)
+    fig, (ax,) = new_figure(width=6.4, height=6.0)
     for i, (name, ds) in enumerate(_as_mapping(results).items()):
         down = -_landed(ds, "range_to_go_m") / KM
         cross = _landed(ds, "crossrange_m") / KM
@@ -98,7 +95,7 @@ def plot_miss_scatter(results: Results, path: PathArg, *, title: str | None = No
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     ax.set_title(title or "Terminal accuracy")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _gaussian_pdf(x: np.ndarray, mu: float, sigma: float) -> np.ndarray:
@@ -119,7 +116,7 @@ def plot_range_histogram(
     if edges[0] == edges[-1]:
         edges = np.linspace(edges[0] - 0.5, edges[0] + 0.5, bins + 1)
     grid = np.linspace(edges[0], edges[-1], 400)
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     for i, (name, s) in enumerate(data.items()):
         color = _color(name, i)
         if s.size == 0:
@@ -138,7 +135,7 @@ def plot_range_histogram(
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     ax.set_title(title or "Terminal range-to-go")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def exponential_density(altitude_m: ArrayLike) -> np.ndarray:
@@ -169,7 +166,7 @@ def plot_density_profiles(
         raise ValueError(f"densities must be (K, {h.size}), got {rho.shape}")
     rho_mean = np.nanmean(rho, axis=0) if mean is None else np.asarray(mean, dtype=float)
     h_km = h / KM
-    fig, (ax, ax_dev) = _figure(ncols=2)
+    fig, (ax, ax_dev) = new_figure(ncols=2)
     shown = rho[:max_profiles]
     for k, prof in enumerate(shown):
         label = "sampled" if k == 0 else None
@@ -193,7 +190,7 @@ def plot_density_profiles(
     ax_dev.set_ylabel("altitude (km)")
     ax_dev.grid(True, alpha=0.3)
     ax_dev.set_title("Deviation from mean")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_curriculum(
@@ -216,7 +213,7 @@ def plot_curriculum(
     if mu.size != sd.size:
         raise ValueError(f"mean_km and std_km differ in length: {mu.size} != {sd.size}")
     it = np.arange(mu.size) if iterations is None else np.asarray(iterations)
-    fig, axes = _figure(ncols=2 if signed_by_iteration else 1)
+    fig, axes = new_figure(ncols=2 if signed_by_iteration else 1)
     ax = axes[0]
     ax.plot(it, mu, "o-", label="mean |s_f|")
     ax.plot(it, sd, "s-", label="σ |s_f|")
@@ -248,7 +245,7 @@ def plot_curriculum(
         ax_h.grid(True, alpha=0.3)
         ax_h.legend(loc="best", fontsize="small")
         ax_h.set_title("Distribution")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_flight(traj: xr.Dataset, out_dir: PathArg, *, prefix: str = "flight") -> list[Path]:
@@ -269,15 +266,15 @@ def plot_flight(traj: xr.Dataset, out_dir: PathArg, *, prefix: str = "flight") -
     bank = np.degrees(np.asarray(traj["bank_rad"].values, dtype=float))
     paths: list[Path] = []
 
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     ax.plot(v_kms, h_km, color="tab:blue")
     ax.set_xlabel("speed (km/s)")
     ax.set_ylabel("altitude (km)")
     ax.grid(True, alpha=0.3)
     ax.set_title("Altitude vs speed")
-    paths.append(_save(fig, out / f"{prefix}_altitude_speed.png"))
+    paths.append(save_figure(fig, out / f"{prefix}_altitude_speed.png"))
 
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     ax.plot(lon, lat, color="tab:blue", label="ground track")
     ax.plot(lon[:1], lat[:1], "o", color="tab:blue", label="entry interface")
     if "target_longitude_rad" in traj.attrs and "target_latitude_rad" in traj.attrs:
@@ -293,18 +290,18 @@ def plot_flight(traj: xr.Dataset, out_dir: PathArg, *, prefix: str = "flight") -
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
     ax.set_title("Ground track")
-    paths.append(_save(fig, out / f"{prefix}_ground_track.png"))
+    paths.append(save_figure(fig, out / f"{prefix}_ground_track.png"))
 
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     ax.plot(t, bank, color="tab:blue")
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("bank angle (deg)")
     ax.grid(True, alpha=0.3)
     ax.set_title("Bank angle")
-    paths.append(_save(fig, out / f"{prefix}_bank.png"))
+    paths.append(save_figure(fig, out / f"{prefix}_bank.png"))
 
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     ax.plot(np.asarray(traj["density_truth"].values, dtype=float), h_km, color="k", label="truth")
     onboard = np.asarray(traj["density_onboard"].values, dtype=float)
     if np.isfinite(onboard).any():
@@ -315,5 +312,5 @@ def plot_flight(traj: xr.Dataset, out_dir: PathArg, *, prefix: str = "flight") -
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best")
     ax.set_title("Density along the flight")
-    paths.append(_save(fig, out / f"{prefix}_density.png"))
+    paths.append(save_figure(fig, out / f"{prefix}_density.png"))
     return paths

@@ -186,7 +186,9 @@ def evaluate_density(
     valid = np.arange(t_max)[None, :] < lengths[:, None]
     alt = np.where(valid, alt, np.nan)
     bound, irr_step, extra = None, None, {}
-    per = np.empty(0)
+    rows = np.flatnonzero(has_gs)
+    h_gs = alt[rows, gs[rows]]
+    p_gs = None  # the bound at each case's guidance start (n_gs, 39)
     if irreducible:
         rps = float(np.nanmean(np.atleast_1d(_rpscale(ds))))
         per = _sampled_irreducible(rps, alt, irreducible_samples)  # (n, T, 39)
@@ -196,27 +198,22 @@ def evaluate_density(
         extra["irreducible_at_end_pct"] = [
             round(float(v), 6) for v in per[np.arange(n), lengths - 1].mean(axis=0)
         ]
-        if has_gs.any():
-            rows = np.flatnonzero(has_gs)
-            bound = per[rows, gs[rows]].mean(axis=0)
+        if rows.size:
+            p_gs = per[rows, gs[rows]]
+            bound = p_gs.mean(axis=0)
             alt_bins = np.arange(0.0, 140e3 + 1.0, 1e3)
-            tab = _irreducible_table(rps, alt_bins, irreducible_samples)
-            cont = _lookup(tab, alt_bins, alt[rows, gs[rows]])
+            cont = _lookup(_irreducible_table(rps, alt_bins, irreducible_samples), alt_bins, h_gs)
             extra["irreducible_continuous_at_guidance_start_pct"] = [
                 round(float(v), 6) for v in cont.mean(axis=0)
             ]
         extra["perturbation_scale"] = rps
-    if has_gs.any():
-        rows = np.flatnonzero(has_gs)
-        h_gs = alt[rows, gs[rows]]
+    if rows.size:
         flown = TARGET_ALTITUDES_M[None, :] >= h_gs[:, None]  # (n_gs, 39) reconstruction
         e_gs = at_gs[rows]
         extra["median_guidance_start_altitude_km"] = float(np.median(h_gs) / 1e3)
-        parts = {"reconstruction": flown, "prediction": ~flown}
-        for name, sel in parts.items():
+        for name, sel in (("reconstruction", flown), ("prediction", ~flown)):
             extra[f"{name}_at_guidance_start_pct"] = _mean_or_nan(e_gs[sel])
-            if bound is not None:
-                p_gs = per[rows, gs[rows]]
+            if p_gs is not None:
                 extra[f"irreducible_{name}_at_guidance_start_pct"] = _mean_or_nan(p_gs[sel])
     ev = DensityEvaluation(
         altitude_m=TARGET_ALTITUDES_M.copy(), step_index=np.arange(t_max), error_pct=error_pct,

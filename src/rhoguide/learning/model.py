@@ -13,8 +13,9 @@ import torch
 from torch import nn
 
 import rhoguide
+from rhoguide.dynamics.shock import hypersonic_pitot_factor
 from rhoguide.learning.dataset import _default_mode
-from rhoguide.sensors import N_FEATURES
+from rhoguide.sensors import FEATURES, N_FEATURES
 
 CHECKPOINT_FORMAT = "rhoguide-density-lstm"
 CHECKPOINT_VERSION = 1
@@ -24,13 +25,13 @@ CHECKPOINT_VERSION = 1
 #: feeds d = log10(P02 / (K V^2)) - m(h), the measured log density less its training-mean trend
 #: m(h) over altitude (see ``density_deviation``).
 INPUTS: tuple[str, ...] = ("measured", "deviation")
-#: Hypersonic limit of P02 / (rho V^2) behind a normal shock for gamma = 1.28 (the test of
-#: ``rhoguide.dynamics.shock`` checks it): log10(P02 / (K V^2)) is the measured log density.
-P02_LIMIT = 0.9403
+#: Hypersonic limit of P02 / (rho V^2) behind a normal shock (0.9403 for gamma = 1.28):
+#: log10(P02 / (K V^2)) is the measured log density.
+P02_LIMIT = hypersonic_pitot_factor()
 #: Altitude grid of the deviation feature's reference trend m(h): -5..200 km every 1 km.
 REFERENCE_H0_M, REFERENCE_DH_M, REFERENCE_COUNT = -5e3, 1e3, 206
 
-_I_R, _I_V, _I_P02 = 0, 3, 9  # rhoguide.sensors.FEATURES: r, V, log10_p02
+_I_R, _I_V, _I_P02 = (FEATURES.index(k) for k in ("r", "V", "log10_p02"))
 
 
 @dataclass(frozen=True)

@@ -127,14 +127,22 @@ def sequence_loss(
         weight: optional (B, T, M) element weights; the loss is then the weighted mean
             sum(w se) / sum(w) over the valid elements.
     """
+    total, norm = _loss_terms(pred, target, lengths, weight)
+    return total / norm.clamp_min(1e-12)
+
+
+def _loss_terms(
+    pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor, weight: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(sum of the masked, weighted squared errors, its normaliser) of ``sequence_loss``:
+    valid steps (mean over outputs) without weights, sum of valid element weights with them."""
     mask = torch.arange(pred.shape[1], device=pred.device)[None, :] < lengths[:, None]
     zero = torch.zeros((), dtype=pred.dtype, device=pred.device)
     sq = (pred - target[:, None, :]) ** 2
     if weight is None:
-        se = torch.where(mask, sq.mean(dim=-1), zero)
-        return se.sum() / mask.sum().clamp_min(1)
+        return torch.where(mask, sq.mean(dim=-1), zero).sum(), mask.sum().to(pred.dtype)
     w = torch.where(mask[:, :, None], weight[:, : pred.shape[1]], zero)
-    return (w * sq).sum() / w.sum().clamp_min(1e-12)
+    return (w * sq).sum(), w.sum()
 
 
 @dataclass
@@ -211,13 +219,11 @@ def evaluate_loss(model: DensityLSTM, data: _Split, batch_size: int = 256) -> fl
     with torch.inference_mode():
         for idx in _batches(data.lengths_np, batch_size, None):
             x, y, ln, w = _batch(data, idx)
-            n_steps = int(ln.sum()) if w is None else float(
-                (w * (torch.arange(w.shape[1], device=w.device)[None, :, None]
-                      < ln[:, None, None])).sum())
-            total += float(sequence_loss(model.normalised_forward(x), y, ln, w)) * n_steps
-            steps += n_steps
+            part, norm = _loss_terms(model.normalised_forward(x), y, ln, w)
+            total += float(part)
+            steps += float(norm)
     model.train(was_training)
-    return total / max(steps, 1)
+    return total / max(steps, 1e-12)
 
 
 @contextlib.contextmanager
