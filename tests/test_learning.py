@@ -58,9 +58,9 @@ def ds(cases):
     return build_dataset(cases)
 
 
-def _model(ds, hidden=16, layers=2, seed=0, inputs="measured") -> DensityLSTM:
+def _model(ds, hidden=16, layers=2, seed=0, inputs="measured", baseline="none") -> DensityLSTM:
     torch.manual_seed(seed)
-    m = DensityLSTM(hidden=hidden, layers=layers, inputs=inputs)
+    m = DensityLSTM(hidden=hidden, layers=layers, inputs=inputs, baseline=baseline)
     m.fit_normalisation(ds["features"].values, ds["length"].values, ds["eta"].values)
     return m.eval()
 
@@ -119,9 +119,10 @@ def test_save_open_and_split(ds, tmp_path):
 
 
 # -- model, checkpoint ----------------------------------------------------------------------------
-@pytest.mark.parametrize("inputs", ["measured", "deviation"])
-def test_checkpoint_round_trip_in_fresh_process(ds, tmp_path, inputs):
-    m = _model(ds, inputs=inputs)
+@pytest.mark.parametrize(("inputs", "baseline"), [("measured", "none"), ("deviation", "none"),
+                                                  ("measured", "measured")])
+def test_checkpoint_round_trip_in_fresh_process(ds, tmp_path, inputs, baseline):
+    m = _model(ds, inputs=inputs, baseline=baseline)
     x = ds["features"].values[:4]
     ref = m.predict(x)
     path = save_checkpoint(tmp_path / "m.pt", m, {"note": "t"}, epoch=5,
@@ -148,7 +149,7 @@ def test_checkpoint_round_trip_in_fresh_process(ds, tmp_path, inputs):
 
 
 def test_deviation_input_removes_the_altitude_trend(ds):
-    from rhoguide.learning.model import density_deviation, measured_log_density
+    from rhoguide.learning.measured import density_deviation, measured_log_density
 
     m = _model(ds, inputs="deviation")
     assert m.config.n_inputs == 11 and m.lstms[0].input_size == 11
@@ -165,6 +166,71 @@ def test_deviation_input_removes_the_altitude_trend(ds):
         DensityLSTM(inputs="nope")
 
 
+def test_measured_baseline_interpolates_behind_and_decays_ahead():
+    """The baseline on a profile whose log density is linear in altitude: exact behind the
+    vehicle (linear interpolation of a linear function), the decayed deviation ahead."""
+    from rhoguide.atmosphere import CORRELATION_LENGTH
+    from rhoguide.learning.measured import (
+        P02_LIMIT,
+        REFERENCE_COUNT,
+        REFERENCE_DH_M,
+        REFERENCE_H0_M,
+        MeasuredBaseline,
+        baseline_sequence,
+        log_density_to_eta,
+    )
+    from rhoguide.sensors import FEATURES
+
+    def lrho(h):
+        return -1.7 - h / 11.1e3
+
+    grid_h = REFERENCE_H0_M + REFERENCE_DH_M * np.arange(REFERENCE_COUNT)
+    offset = 0.07  # the case is 0.07 decade denser than the reference everywhere
+    reference = lrho(grid_h) - offset
+    # descent 100 -> 10 km in 1.7 km steps with a loft (up 5 km) in the middle
+    h = np.concatenate([np.arange(100e3, 50e3, -1.7e3), np.arange(50e3, 55e3, 1.0e3),
+                        np.arange(55e3, 10e3, -1.7e3)])
+    v = 5.2e3
+    x = np.full((1, h.size, len(FEATURES)), 0.0)
+    x[0, :, FEATURES.index("r")] = R_MARS + h
+    x[0, :, FEATURES.index("V")] = v
+    x[0, :, FEATURES.index("log10_p02")] = lrho(h) + 2 * np.log10(v) + np.log10(P02_LIMIT)
+    b = MeasuredBaseline(reference)
+    b.reset(1)
+    # no measurement yet: the reference trend
+    np.testing.assert_allclose(b.current()[0], lrho(TARGET_ALTITUDES_M) - offset, atol=1e-12)
+    for t in range(h.size):
+        out = b.step(x[:, t])[0]
+        flown = TARGET_ALTITUDES_M >= (h[: t + 1].min() if t else np.inf)
+        # behind: exact to rounding (1e-12 decades on values ~ -8)
+        np.testing.assert_allclose(out[flown], lrho(TARGET_ALTITUDES_M[flown]), atol=1e-12)
+        ahead = TARGET_ALTITUDES_M < h[: t + 1].min()
+        decay = np.exp(-np.abs(h[t] - TARGET_ALTITUDES_M[ahead]) / CORRELATION_LENGTH)
+        np.testing.assert_allclose(
+            out[ahead], lrho(TARGET_ALTITUDES_M[ahead]) - offset + offset * decay, atol=1e-12)
+    # inactive and NaN rows hold their state; the full-sequence form is the same step
+    held = b.current().copy()
+    np.testing.assert_array_equal(b.step(np.full_like(x[:, 0], np.nan)), held)
+    np.testing.assert_array_equal(b.step(x[:, 3], active=np.array([False])), held)
+    seq = baseline_sequence(x, reference)
+    np.testing.assert_allclose(seq[0, -1], log_density_to_eta(held[0]), rtol=0, atol=0)
+
+
+def test_baseline_model_outputs_baseline_plus_correction(ds):
+    m = _model(ds, inputs="deviation", baseline="measured")
+    x = ds["features"].values[:5]
+    base = m.baseline_eta(x)
+    with torch.no_grad():
+        corr = m.denormalise_targets(m.normalised_forward(m.normalise_features(x))).numpy()
+    np.testing.assert_allclose(m.predict(x), base + corr, rtol=0, atol=1e-12)
+    # the correction targets are centred per altitude on the training split (z-score)
+    y = m.training_targets(ds["features"].values, ds["eta"].values).numpy()
+    valid = np.arange(y.shape[1])[None, :] < ds["length"].values[:, None]
+    assert np.all(np.abs(y[valid].mean(axis=0)) < 1e-4)
+    with pytest.raises(ValueError, match="baseline"):
+        DensityLSTM(baseline="nope")
+
+
 def test_checkpoint_without_inputs_field_loads_as_measured(ds, tmp_path):
     """Checkpoints written before ``ModelConfig.inputs`` existed load as the paper's inputs."""
     m = _model(ds)
@@ -179,14 +245,16 @@ def test_checkpoint_without_inputs_field_loads_as_measured(ds, tmp_path):
 
 
 # -- streaming inference --------------------------------------------------------------------------
-@pytest.mark.parametrize(("dtype", "inputs"), [(np.float64, "measured"), (np.float32, "measured"),
-                                               (np.float32, "deviation")])
-def test_numpy_stepper_matches_full_sequence(ds, dtype, inputs):
+@pytest.mark.parametrize(("dtype", "inputs", "baseline"), [
+    (np.float64, "measured", "none"), (np.float32, "measured", "none"),
+    (np.float32, "deviation", "none"), (np.float32, "deviation", "measured"),
+])
+def test_numpy_stepper_matches_full_sequence(ds, dtype, inputs, baseline):
     # The reference is torch's float32 full-sequence forward, so either NumPy precision
     # differs by float32 rounding only: measured <= 2e-7 in eta (eta ~ 1.5) over 300 steps for
     # the trained quick model (DESIGN s.5: 3e-6). 1e-5 (the required match) is a 50x margin.
     tol = 1e-5
-    m = _model(ds, hidden=32, inputs=inputs)
+    m = _model(ds, hidden=32, inputs=inputs, baseline=baseline)
     n = 6
     x = ds["features"].values[:n]
     lengths = ds["length"].values[:n]
@@ -244,6 +312,21 @@ def test_training_reproducible_and_resume_exact(ds, tmp_path):
         assert (tmp_path / "a" / p).exists(), p
     _, meta = load_checkpoint(a.best_checkpoint)
     assert meta["split"]["test_case_index"] and meta["training_config"]["hidden"] == 16
+
+
+def test_resume_from_checkpoint_older_than_new_model_fields(ds, tmp_path):
+    """A last.pt written before ``inputs``/``baseline`` existed resumes (defaults fill them);
+    a real mismatch is still refused with both configs named."""
+    train(ds, replace(TINY, epochs=1), tmp_path, progress=False)
+    obj = torch.load(tmp_path / "last.pt", weights_only=False)
+    for k in ("inputs", "baseline"):
+        del obj["model_config"][k]
+    torch.save(obj, tmp_path / "last.pt")
+    r = train(ds, replace(TINY, epochs=2), tmp_path, resume=True, progress=False)
+    assert r.history["epoch"] == [1, 2]
+    with pytest.raises(ValueError, match="config asks"):
+        train(ds, replace(TINY, epochs=3, baseline="measured"), tmp_path, resume=True,
+              progress=False)
 
 
 def test_short_training_reduces_loss(ds, tmp_path):

@@ -61,6 +61,10 @@ def train_cmd(
     loss_weighting: Annotated[str | None, typer.Option("--loss-weighting", help=(
         "uniform (the paper's) | information (1/(v + 0.05), v the truth's conditional "
         "variance given the altitudes measured); default: the preset's"))] = None,
+    baseline: Annotated[str | None, typer.Option("--baseline", help=(
+        "none (the paper: the network outputs the profile) | measured (it corrects the "
+        "interpolated measured density behind the vehicle and its decayed deviation ahead); "
+        "default: the preset's"))] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
 ) -> None:
     """Train the density LSTM; writes OUT/last.pt, OUT/best.pt, OUT/history.json, OUT/loss.png."""
@@ -71,17 +75,21 @@ def train_cmd(
         raise ConfigError(f"--preset = {preset!r}: allowed {', '.join(sorted(PRESETS))}")
     if device not in ("auto", "cpu", "cuda"):
         raise ConfigError(f"--device = {device!r}: allowed auto, cpu, cuda")
+    from rhoguide.learning.measured import BASELINES
     from rhoguide.learning.model import INPUTS
     from rhoguide.learning.train import LOSS_WEIGHTINGS
 
     if inputs is not None and inputs not in INPUTS:
         raise ConfigError(f"--inputs = {inputs!r}: allowed {', '.join(INPUTS)}")
+    if baseline is not None and baseline not in BASELINES:
+        raise ConfigError(f"--baseline = {baseline!r}: allowed {', '.join(BASELINES)}")
     if loss_weighting is not None and loss_weighting not in LOSS_WEIGHTINGS:
         raise ConfigError(
             f"--loss-weighting = {loss_weighting!r}: allowed {', '.join(LOSS_WEIGHTINGS)}")
     try:
         cfg = get_preset(preset, epochs=epochs, device=device, seed=seed, n_train=n_train,
-                         n_val=n_val, inputs=inputs, loss_weighting=loss_weighting)
+                         n_val=n_val, inputs=inputs, loss_weighting=loss_weighting,
+                         baseline=baseline)
         result = train(dataset, cfg, out, resume=resume, progress=progress)
     except (ValueError, RuntimeError) as exc:
         raise ConfigError(str(exc)) from None

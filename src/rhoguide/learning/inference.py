@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from rhoguide.learning.measured import MeasuredBaseline, log_density_to_eta
 from rhoguide.learning.model import DensityLSTM, model_inputs
 
 
@@ -49,8 +50,9 @@ class NumpyLSTMStepper:
             self._b.append(b.astype(dt))
         self._w_out = model.head.weight.detach().cpu().double().numpy().T.astype(dt)
         self._b_out = model.head.bias.detach().cpu().double().numpy().astype(dt)
-        ref = model.reference.cpu().numpy().copy() if model.config.inputs == "deviation" else None
+        ref = model.reference.cpu().numpy().copy() if model.config.needs_reference else None
         self._inputs = partial(model_inputs, inputs=model.config.inputs, reference=ref)
+        self.baseline = _make_baseline(model)
         self._f_mean = model.feature_mean.cpu().numpy().astype(np.float64)
         self._f_std = model.feature_std.cpu().numpy().astype(np.float64)
         self._t_mean = model.target_mean.cpu().numpy().astype(np.float64)
@@ -63,8 +65,11 @@ class NumpyLSTMStepper:
         layers = len(self._w_ih)
         self.h = [np.zeros((n, self.hidden), self.dtype) for _ in range(layers)]
         self.c = [np.zeros((n, self.hidden), self.dtype) for _ in range(layers)]
-        self.eta = np.tile(self._t_mean, (n, 1))
         self.steps = np.zeros(n, np.int64)
+        self.eta = np.tile(self._t_mean, (n, 1))
+        if self.baseline is not None:
+            self.baseline.reset(n)
+            self.eta += log_density_to_eta(self.baseline.current())
 
     def _advance(self, x: np.ndarray, h: list[np.ndarray], c: list[np.ndarray]) -> np.ndarray:
         inp = x
@@ -88,10 +93,14 @@ class NumpyLSTMStepper:
     def step(self, x_raw: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
         """Feed one raw measurement row per case ``(N, 10)``; only ``active`` rows advance.
         Returns eta ``(N, 39)`` (float64; inactive rows keep their last output)."""
-        x_raw = self._inputs(np.asarray(x_raw, dtype=np.float64))
-        xn = np.nan_to_num((x_raw - self._f_mean) / self._f_std, nan=0.0).astype(self.dtype)
+        raw = np.asarray(x_raw, dtype=np.float64)
+        base = None if self.baseline is None else self.baseline.step(raw, active)
+        x_in = self._inputs(raw)
+        xn = np.nan_to_num((x_in - self._f_mean) / self._f_std, nan=0.0).astype(self.dtype)
         if active is None or bool(np.all(active)):
             self.eta = self._advance(xn, self.h, self.c)
+            if base is not None:
+                self.eta += log_density_to_eta(base)
             self.steps += 1
             return self.eta
         rows = np.flatnonzero(active)
@@ -100,6 +109,8 @@ class NumpyLSTMStepper:
         h = [a[rows] for a in self.h]
         c = [a[rows] for a in self.c]
         self.eta[rows] = self._advance(xn[rows], h, c)
+        if base is not None:
+            self.eta[rows] += log_density_to_eta(base[rows])
         for layer in range(len(h)):
             self.h[layer][rows] = h[layer]
             self.c[layer][rows] = c[layer]
@@ -126,10 +137,15 @@ class TorchLSTMStepper:
             (torch.zeros(1, n, hd, device=self.device), torch.zeros(1, n, hd, device=self.device))
             for _ in range(layers)
         ]
+        self.baseline = _make_baseline(self.model)
         self.eta = np.tile(self.model.target_mean.cpu().numpy(), (n, 1))
+        if self.baseline is not None:
+            self.baseline.reset(n)
+            self.eta += log_density_to_eta(self.baseline.current())
 
     def step(self, x_raw: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
         torch = self._torch
+        base = None if self.baseline is None else self.baseline.step(x_raw, active)
         with torch.inference_mode():
             inp = self.model.normalise_features(x_raw)[:, None, :]
             new_state = []
@@ -137,6 +153,8 @@ class TorchLSTMStepper:
                 inp, (h2, c2) = lstm(inp, (h, c))
                 new_state.append((h2, c2))
             y = self.model.denormalise_targets(self.model.head(inp[:, 0])).cpu().numpy()
+            if base is not None:
+                y = y + log_density_to_eta(base)
             if active is None or bool(np.all(active)):
                 self.state = new_state
                 self.eta = y
@@ -148,3 +166,10 @@ class TorchLSTMStepper:
                 ]
                 self.eta = np.where(np.asarray(active, bool)[:, None], y, self.eta)
         return self.eta
+
+
+def _make_baseline(model: DensityLSTM) -> MeasuredBaseline | None:
+    """The streaming baseline of a ``baseline="measured"`` model (None otherwise)."""
+    if model.config.baseline == "none":
+        return None
+    return MeasuredBaseline(model.reference.cpu().numpy().copy())

@@ -13,9 +13,15 @@ import torch
 from torch import nn
 
 import rhoguide
-from rhoguide.dynamics.shock import hypersonic_pitot_factor
-from rhoguide.learning.dataset import _default_mode
-from rhoguide.sensors import FEATURES, N_FEATURES
+from rhoguide.learning.dataset import TARGET_ALTITUDES_M, _default_mode
+from rhoguide.learning.measured import (
+    BASELINES,
+    REFERENCE_COUNT,
+    baseline_sequence,
+    density_deviation,
+    fit_reference,
+)
+from rhoguide.sensors import N_FEATURES
 
 CHECKPOINT_FORMAT = "rhoguide-density-lstm"
 CHECKPOINT_VERSION = 1
@@ -25,13 +31,6 @@ CHECKPOINT_VERSION = 1
 #: feeds d = log10(P02 / (K V^2)) - m(h), the measured log density less its training-mean trend
 #: m(h) over altitude (see ``density_deviation``).
 INPUTS: tuple[str, ...] = ("measured", "deviation")
-#: Hypersonic limit of P02 / (rho V^2) behind a normal shock (0.9403 for gamma = 1.28):
-#: log10(P02 / (K V^2)) is the measured log density.
-P02_LIMIT = hypersonic_pitot_factor()
-#: Altitude grid of the deviation feature's reference trend m(h): -5..200 km every 1 km.
-REFERENCE_H0_M, REFERENCE_DH_M, REFERENCE_COUNT = -5e3, 1e3, 206
-
-_I_R, _I_V, _I_P02 = (FEATURES.index(k) for k in ("r", "V", "log10_p02"))
 
 
 @dataclass(frozen=True)
@@ -42,61 +41,18 @@ class ModelConfig:
     dropout: float = 0.2
     n_outputs: int = 39
     inputs: str = "measured"
+    #: "none": the network outputs the profile (the paper); "measured": it outputs a correction
+    #: to the measured-density baseline (``rhoguide.learning.measured``)
+    baseline: str = "none"
 
     @property
     def n_inputs(self) -> int:
         return self.n_features + (1 if self.inputs == "deviation" else 0)
 
-
-def measured_log_density(features: np.ndarray) -> np.ndarray:
-    """log10 of the density sensed through P02 (hypersonic limit), from raw features (..., 10)."""
-    x = np.asarray(features, dtype=np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return x[..., _I_P02] - 2.0 * np.log10(x[..., _I_V]) - np.log10(P02_LIMIT)
-
-
-def _reference_index(alt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    u = np.clip((alt - REFERENCE_H0_M) / REFERENCE_DH_M, 0.0, REFERENCE_COUNT - 1.0)
-    i = np.minimum(np.floor(np.nan_to_num(u)).astype(np.int64), REFERENCE_COUNT - 2)
-    return i, u - i
-
-
-def density_deviation(features: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """The "deviation" input d = measured_log_density - m(h), m linear on the reference grid.
-
-    Removing the trend (about 6 decades over the flight) leaves the case's dust, wave and
-    perturbation signal, slowly varying in altitude (8 km correlation), which the network then
-    stores at each target altitude without having to cancel two large inputs against each
-    other to 1e-3.
-    """
-    from rhoguide.constants import R_MARS
-
-    x = np.asarray(features, dtype=np.float64)
-    i, w = _reference_index(x[..., _I_R] - R_MARS)
-    ref = np.asarray(reference, dtype=np.float64)
-    d = measured_log_density(x) - (ref[i] * (1.0 - w) + ref[i + 1] * w)
-    return np.where(np.isfinite(d), d, np.nan)  # no measurement (V = 0, padding): NaN -> 0 later
-
-
-def fit_reference(features: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """m(h): the mean measured log density per 1 km altitude bin over the valid steps of a
-    training split, linearly interpolated across empty bins and held beyond the data."""
-    from rhoguide.constants import R_MARS
-
-    x = np.asarray(features, dtype=np.float64)
-    valid = np.arange(x.shape[1])[None, :] < np.asarray(lengths)[:, None]
-    alt = (x[..., _I_R] - R_MARS)[valid]
-    lrho = measured_log_density(x)[valid]
-    ok = np.isfinite(alt) & np.isfinite(lrho)
-    if not ok.any():
-        raise ValueError("no valid steps to fit the deviation reference on")
-    k = np.rint((alt[ok] - REFERENCE_H0_M) / REFERENCE_DH_M).astype(np.int64)
-    k = np.clip(k, 0, REFERENCE_COUNT - 1)
-    total = np.bincount(k, lrho[ok], REFERENCE_COUNT)
-    count = np.bincount(k, None, REFERENCE_COUNT)
-    have = count > 0
-    grid = np.arange(REFERENCE_COUNT, dtype=np.float64)
-    return np.interp(grid, grid[have], total[have] / count[have])
+    @property
+    def needs_reference(self) -> bool:
+        """Whether the model holds the fitted reference trend m(h) (buffer ``reference``)."""
+        return self.inputs == "deviation" or self.baseline == "measured"
 
 
 def model_inputs(features: np.ndarray, inputs: str, reference: np.ndarray | None) -> np.ndarray:
@@ -117,8 +73,9 @@ def normalisation_stats(
     """z-score statistics of the paper's eqs. 23-26 (float64).
 
     Features: mean and std per component over the valid time steps, each trajectory weighted
-    equally (the inner 1/N(k) average, then the 1/K average). Targets: mean and std over samples.
-    A zero std (a constant component) is replaced by 1.
+    equally (the inner 1/N(k) average, then the 1/K average). Targets (K, M): mean and std over
+    samples; per-step targets (K, T, M) (the corrections of a baseline model): mean and std over
+    the valid steps. A zero std (a constant component) is replaced by 1.
     """
     x = np.asarray(features, dtype=np.float64)
     lengths = np.asarray(lengths, dtype=np.int64)
@@ -130,6 +87,8 @@ def normalisation_stats(
     dev2 = np.where(valid[:, :, None], (xz - mean) ** 2, 0.0)
     std = np.sqrt(np.einsum("kt,ktj->j", w, dev2) / k)
     y = np.asarray(targets, dtype=np.float64)
+    if y.ndim == 3:
+        y = y[valid]
     t_mean = y.mean(axis=0)
     t_std = y.std(axis=0)
     std = np.where(std > 0, std, 1.0)
@@ -153,11 +112,19 @@ class DensityLSTM(nn.Module):
         dropout: float = 0.2,
         n_outputs: int = 39,
         inputs: str = "measured",
+        baseline: str = "none",
     ) -> None:
         super().__init__()
         if inputs not in INPUTS:
             raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
-        self.config = ModelConfig(n_features, hidden, layers, dropout, n_outputs, inputs)
+        if baseline not in BASELINES:
+            raise ValueError(f"baseline must be one of {BASELINES}, got {baseline!r}")
+        if baseline == "measured" and n_outputs != TARGET_ALTITUDES_M.size:
+            raise ValueError(
+                f"baseline='measured' needs the {TARGET_ALTITUDES_M.size} target altitudes, "
+                f"got n_outputs={n_outputs}")
+        self.config = ModelConfig(n_features, hidden, layers, dropout, n_outputs, inputs,
+                                  baseline)
         n_in = self.config.n_inputs
         sizes = [n_in] + [hidden] * layers
         self.lstms = nn.ModuleList(
@@ -168,7 +135,7 @@ class DensityLSTM(nn.Module):
         f64 = torch.float64
         self.register_buffer("feature_mean", torch.zeros(n_in, dtype=f64))
         self.register_buffer("feature_std", torch.ones(n_in, dtype=f64))
-        if inputs == "deviation":
+        if self.config.needs_reference:
             self.register_buffer("reference", torch.zeros(REFERENCE_COUNT, dtype=f64))
         self.register_buffer("target_mean", torch.zeros(n_outputs, dtype=f64))
         self.register_buffer("target_std", torch.ones(n_outputs, dtype=f64))
@@ -193,17 +160,40 @@ class DensityLSTM(nn.Module):
     def fit_normalisation(
         self, features: np.ndarray, lengths: np.ndarray, targets: np.ndarray
     ) -> None:
-        """Compute and store the normaliser (and the deviation reference) from a training
-        split of raw features."""
-        if self.config.inputs == "deviation":
+        """Compute and store the normaliser (and the reference trend) from a training split:
+        raw features (K, T, F), lengths (K,), target eta (K, M)."""
+        if self.config.needs_reference:
             self.reference.copy_(torch.as_tensor(fit_reference(features, lengths)))
         inputs = self.inputs_numpy(features)
-        self.set_normalisation(*normalisation_stats(inputs, lengths, targets))
+        self.set_normalisation(*normalisation_stats(
+            inputs, lengths, self.raw_targets(features, targets)))
+
+    def _reference_numpy(self) -> np.ndarray | None:
+        return self.reference.cpu().numpy() if self.config.needs_reference else None
 
     def inputs_numpy(self, x_raw: np.ndarray) -> np.ndarray:
         """Raw features (..., n_features) -> the network's raw inputs (..., n_inputs)."""
-        ref = self.reference.cpu().numpy() if self.config.inputs == "deviation" else None
-        return model_inputs(x_raw, self.config.inputs, ref)
+        return model_inputs(x_raw, self.config.inputs, self._reference_numpy())
+
+    def baseline_eta(self, x_raw: np.ndarray) -> np.ndarray | None:
+        """The baseline eta (B, T, M) after every step of raw sequences (B, T, F), or None
+        for ``baseline="none"``."""
+        if self.config.baseline == "none":
+            return None
+        ref = self._reference_numpy()
+        assert ref is not None
+        return baseline_sequence(np.asarray(x_raw, dtype=np.float64), ref)
+
+    def raw_targets(self, x_raw: np.ndarray, eta: np.ndarray) -> np.ndarray:
+        """What the network's denormalised output approximates: the profile eta (K, M) itself,
+        or for a baseline model the correction eta - baseline at every step (K, T, M)."""
+        base = self.baseline_eta(x_raw)
+        eta = np.asarray(eta, dtype=np.float64)
+        return eta if base is None else eta[:, None, :] - base
+
+    def training_targets(self, x_raw: np.ndarray, eta: np.ndarray) -> torch.Tensor:
+        """Normalised float32 training targets: (K, M), or (K, T, M) for a baseline model."""
+        return self.normalise_targets(self.raw_targets(x_raw, eta))
 
     def normalise_features(self, x_raw: torch.Tensor | np.ndarray) -> torch.Tensor:
         """Raw features (..., n_features) -> normalised float32 inputs (computed in float64;
@@ -221,7 +211,7 @@ class DensityLSTM(nn.Module):
         return ((y - self.target_mean) / self.target_std).to(torch.float32)
 
     def denormalise_targets(self, y: torch.Tensor) -> torch.Tensor:
-        """Normalised outputs -> eta (float64)."""
+        """Normalised outputs -> eta (float64); for a baseline model, the correction."""
         return y.to(torch.float64) * self.target_std + self.target_mean
 
     # -- forward --------------------------------------------------------------------------------
@@ -242,6 +232,11 @@ class DensityLSTM(nn.Module):
         outputs at valid steps never see it). With ``lengths``, outputs at padded steps are NaN.
         """
         y = self.denormalise_targets(self.normalised_forward(self.normalise_features(x_raw)))
+        if self.config.baseline != "none":
+            if isinstance(x_raw, torch.Tensor):
+                x_raw = x_raw.detach().cpu().numpy()
+            base = self.baseline_eta(np.asarray(x_raw))
+            y = y + torch.as_tensor(base, dtype=torch.float64, device=y.device)
         if lengths is not None:
             lengths_t = torch.as_tensor(lengths, device=y.device)
             pad = torch.arange(y.shape[1], device=y.device)[None, :] >= lengths_t[:, None]

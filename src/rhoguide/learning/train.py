@@ -27,7 +27,14 @@ import xarray as xr
 
 from rhoguide._io import write_json_atomic
 from rhoguide.learning.dataset import open_dataset, split
-from rhoguide.learning.model import INPUTS, DensityLSTM, load_checkpoint, save_checkpoint
+from rhoguide.learning.measured import BASELINES
+from rhoguide.learning.model import (
+    INPUTS,
+    DensityLSTM,
+    ModelConfig,
+    load_checkpoint,
+    save_checkpoint,
+)
 
 #: Loss weightings of ``TrainConfig.loss_weighting``.
 LOSS_WEIGHTINGS: tuple[str, ...] = ("uniform", "information")
@@ -67,10 +74,15 @@ class TrainConfig:
     #: network inputs (``rhoguide.learning.model.INPUTS``): "measured" (the paper's 10) or
     #: "deviation" (plus the measured log density less its training-mean altitude trend)
     inputs: str = "measured"
+    #: what the network outputs (``rhoguide.learning.measured.BASELINES``): "none", the profile
+    #: (the paper), or "measured", a correction to the measured-density baseline
+    baseline: str = "none"
 
     def __post_init__(self) -> None:
         if self.inputs not in INPUTS:
             raise ValueError(f"inputs must be one of {INPUTS}, got {self.inputs!r}")
+        if self.baseline not in BASELINES:
+            raise ValueError(f"baseline must be one of {BASELINES}, got {self.baseline!r}")
         if self.loss_weighting not in LOSS_WEIGHTINGS:
             raise ValueError(
                 f"loss_weighting must be one of {LOSS_WEIGHTINGS}, got {self.loss_weighting!r}"
@@ -122,7 +134,8 @@ def sequence_loss(
 
     Args:
         pred: (B, T, M) normalised predictions at every step.
-        target: (B, M) normalised targets (the profile is the same at every step).
+        target: (B, M) normalised targets (the profile is the same at every step), or
+            (B, T, M) per-step targets (the corrections of a baseline model).
         lengths: (B,) valid steps per sequence.
         weight: optional (B, T, M) element weights; the loss is then the weighted mean
             sum(w se) / sum(w) over the valid elements.
@@ -138,7 +151,8 @@ def _loss_terms(
     valid steps (mean over outputs) without weights, sum of valid element weights with them."""
     mask = torch.arange(pred.shape[1], device=pred.device)[None, :] < lengths[:, None]
     zero = torch.zeros((), dtype=pred.dtype, device=pred.device)
-    sq = (pred - target[:, None, :]) ** 2
+    tgt = target[:, None, :] if target.dim() == 2 else target[:, : pred.shape[1]]
+    sq = (pred - tgt) ** 2
     if weight is None:
         return torch.where(mask, sq.mean(dim=-1), zero).sum(), mask.sum().to(pred.dtype)
     w = torch.where(mask[:, :, None], weight[:, : pred.shape[1]], zero)
@@ -148,7 +162,7 @@ def _loss_terms(
 @dataclass
 class _Split:
     x: torch.Tensor  # (N, T, F) normalised float32, padding 0
-    y: torch.Tensor  # (N, M) normalised float32
+    y: torch.Tensor  # (N, M) normalised float32; (N, T, M) for a baseline model
     lengths: torch.Tensor  # (N,) int64 (on device)
     lengths_np: np.ndarray
     w: torch.Tensor | None = None  # (N, T, M) loss weights, or None for uniform
@@ -177,8 +191,9 @@ def loss_weights(ds: xr.Dataset, weighting: str = "information") -> np.ndarray |
 def _prepare(
     model: DensityLSTM, ds: xr.Dataset, device: torch.device, weighting: str = "uniform"
 ) -> _Split:
-    x = model.normalise_features(np.asarray(ds["features"].values, dtype=np.float64))
-    y = model.normalise_targets(np.asarray(ds["eta"].values, dtype=np.float64))
+    feats = np.asarray(ds["features"].values, dtype=np.float64)
+    x = model.normalise_features(feats)
+    y = model.training_targets(feats, np.asarray(ds["eta"].values, dtype=np.float64))
     lengths_np = np.asarray(ds["length"].values).astype(np.int64)
     w = loss_weights(ds, weighting)
     return _Split(x.to(device), y.to(device), torch.as_tensor(lengths_np, device=device),
@@ -208,7 +223,8 @@ def _batch(
     t_max = int(data.lengths_np[idx].max())
     it = torch.as_tensor(idx, device=data.x.device)
     w = None if data.w is None else data.w[it, :t_max]
-    return data.x[it, :t_max], data.y[it], data.lengths[it], w
+    y = data.y[it] if data.y.dim() == 2 else data.y[it, :t_max]
+    return data.x[it, :t_max], y, data.lengths[it], w
 
 
 def evaluate_loss(model: DensityLSTM, data: _Split, batch_size: int = 256) -> float:
@@ -290,7 +306,7 @@ def train(
     if init_model is not None:
         mc = init_model.config
         config = replace(config, hidden=mc.hidden, layers=mc.layers, dropout=mc.dropout,
-                         inputs=mc.inputs)
+                         inputs=mc.inputs, baseline=mc.baseline)
     n_case = ds.sizes["case"]
     if config.n_train + config.n_val > n_case:
         raise ValueError(
@@ -306,6 +322,7 @@ def train(
         model = DensityLSTM(
             n_features=ds.sizes["feature"], hidden=config.hidden, layers=config.layers,
             dropout=config.dropout, n_outputs=ds.sizes["target_altitude"], inputs=config.inputs,
+            baseline=config.baseline,
         )
         if init_model is not None:
             model.load_state_dict(init_model.state_dict())
@@ -323,8 +340,10 @@ def train(
         start, best_val, best_epoch = 0, math.inf, 0
         if resume and last_path.exists():
             obj = torch.load(last_path, map_location=device, weights_only=True)
-            if obj["model_config"] != asdict(model.config):
-                raise ValueError(f"{last_path} has model {obj['model_config']}, config asks "
+            # fields added since the checkpoint was written take their defaults
+            saved = asdict(ModelConfig(**obj["model_config"]))
+            if saved != asdict(model.config):
+                raise ValueError(f"{last_path} has model {saved}, config asks "
                                  f"{asdict(model.config)}")
             model.load_state_dict(obj["state_dict"])
             opt.load_state_dict(obj["optimizer_state"])
