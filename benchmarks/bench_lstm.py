@@ -24,15 +24,33 @@ from rhoguide.learning.presets import PRESETS
 from rhoguide.learning.train import sequence_loss
 
 
-def _model(hidden: int, layers: int = 2, inputs: str = "measured") -> DensityLSTM:
+def _model(
+    hidden: int, layers: int = 2, inputs: str = "measured", baseline: str = "none"
+) -> DensityLSTM:
     torch.manual_seed(0)
-    return DensityLSTM(hidden=hidden, layers=layers, inputs=inputs).eval()
+    return DensityLSTM(hidden=hidden, layers=layers, inputs=inputs, baseline=baseline).eval()
 
 
-def bench_step(n: int, hidden: int, steps: int, inputs: str = "measured") -> dict[str, float]:
-    model = _model(hidden, inputs=inputs)
+def _features(steps: int, n: int) -> np.ndarray:
+    """Random rows with a physical altitude, speed and P02 (a 1.5 km/s descent from 80 km), so
+    that the derived inputs and the baseline take their real code path."""
+    from rhoguide.constants import R_MARS
+    from rhoguide.sensors import FEATURES
+
     rng = np.random.default_rng(0)
-    xs = rng.standard_normal((steps + 1, n, 10))
+    xs = rng.standard_normal((steps, n, 10))
+    h = 80e3 - 1.5e3 * np.arange(steps)[:, None] + 100.0 * rng.standard_normal((steps, n))
+    xs[..., FEATURES.index("r")] = R_MARS + h
+    xs[..., FEATURES.index("V")] = 4.5e3
+    xs[..., FEATURES.index("log10_p02")] = -2.0 - h / 11e3 + 2 * np.log10(4.5e3)
+    return xs
+
+
+def bench_step(
+    n: int, hidden: int, steps: int, inputs: str = "measured", baseline: str = "none"
+) -> dict[str, float]:
+    model = _model(hidden, inputs=inputs, baseline=baseline)
+    xs = _features(steps + 1, n)
     active = np.ones(n, bool)
     out = {}
     for name, stepper in (
@@ -96,17 +114,21 @@ def main() -> None:
     ap.add_argument("--inputs", default="measured", help=(
         "network inputs of the streaming-step models: measured | deviation (the derived input "
         "costs one log10 and one table lookup per case and step)"))
+    ap.add_argument("--baseline", default="none", help=(
+        "output of the streaming-step models: none | measured (a correction to the "
+        "measured-density baseline, one O(39) update per case and step)"))
     a = ap.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, device {a.device}")
     if not a.skip_step:
-        print(f"\nstreaming step, us per case per step (2 layers, inputs {a.inputs})")
+        print(f"\nstreaming step, us per case per step (2 layers, inputs {a.inputs}, "
+              f"baseline {a.baseline})")
         print(f"{'hidden':>6} {'N':>6} {'numpy f64':>10} {'numpy f32':>10} {'torch':>10}")
         for hidden in map(int, a.hidden.split(",")):
             for n in map(int, a.n.split(",")):
                 steps = max(5, min(a.steps, 20000 // max(n, 1) + 5))
-                r = bench_step(n, hidden, steps, a.inputs)
+                r = bench_step(n, hidden, steps, a.inputs, a.baseline)
                 print(f"{hidden:>6} {n:>6} {r['numpy64']:>10.2f} {r['numpy32']:>10.2f} "
                       f"{r['torch']:>10.2f}")
     if not a.skip_train:

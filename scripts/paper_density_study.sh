@@ -4,8 +4,9 @@
 # predictor. Every step resumes: rerun the script after an interruption and finished work is
 # kept (campaign shards, training epochs). About 40 s per epoch on one CPU core (5.5 h); pass
 # DEVICE=cuda on a GPU. OUT defaults to runs/paper. CASES, EPOCHS, N_TRAIN, N_VAL override the
-# paper's 6000 / 500 / 4000 / 1000 (for a smoke test); INPUTS=deviation adds the derived input
-# (use another OUT, or MODEL_DIR, to keep both networks).
+# paper's 6000 / 500 / 4000 / 1000 (for a smoke test). The paper preset feeds the deviation input
+# and corrects the measured-density baseline; INPUTS=measured BASELINE=none trains the paper's
+# exact formulation (use another MODEL_DIR to keep both networks).
 set -euo pipefail
 OUT=${OUT:-runs/paper}
 DEVICE=${DEVICE:-auto}
@@ -15,7 +16,8 @@ over=()
 [ -n "${EPOCHS:-}" ] && over+=(--epochs "$EPOCHS")
 [ -n "${N_TRAIN:-}" ] && over+=(--n-train "$N_TRAIN")
 [ -n "${N_VAL:-}" ] && over+=(--n-val "$N_VAL")
-[ -n "${INPUTS:-}" ] && over+=(--inputs "$INPUTS")  # deviation: the input beyond the paper
+[ -n "${INPUTS:-}" ] && over+=(--inputs "$INPUTS")        # measured: the paper's inputs
+[ -n "${BASELINE:-}" ] && over+=(--baseline "$BASELINE")  # none: the paper's outputs
 if [ ! -f "$OUT/camp/cases.nc" ]; then
   resume=(); [ -f "$OUT/camp/config.json" ] && resume=(--resume)
   "$R" campaign --estimator exponential --cases "$CASES" --seed 11 --save-dataset \

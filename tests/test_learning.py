@@ -472,13 +472,17 @@ def test_cli_dataset_train_evaluate(cases, tmp_path):
     dpath = camp / "dataset_noise.nc"
     r = run(app, ["train", "--dataset", str(dpath), "--epochs", "1", "--n-train", "48",
                   "--n-val", "16", "--device", "cpu", "--out", str(tmp_path / "run"),
-                  "--inputs", "deviation", "--loss-weighting", "information", "--no-progress"])
+                  "--inputs", "deviation", "--loss-weighting", "information",
+                  "--baseline", "measured", "--no-progress"])
     assert r.exit_code == 0, r.output
     _, meta = load_checkpoint(tmp_path / "run" / "best.pt")
     assert meta["model_config"]["inputs"] == "deviation"
+    assert meta["model_config"]["baseline"] == "measured"
     assert meta["training_config"]["loss_weighting"] == "information"
     r = run(app, ["train", "--dataset", str(dpath), "--inputs", "raw"])
     assert r.exit_code == 2 and "--inputs" in r.output
+    r = run(app, ["train", "--dataset", str(dpath), "--baseline", "profile"])
+    assert r.exit_code == 2 and "--baseline" in r.output and "measured" in r.output
     r = run(app, ["evaluate-density", "--model", str(tmp_path / "run" / "best.pt"),
                   "--dataset", str(dpath), "--json"])
     assert r.exit_code == 0, r.output

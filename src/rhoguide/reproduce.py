@@ -56,7 +56,7 @@ class StudyPreset:
 def _quick() -> StudyPreset:
     train = TrainConfig(epochs=250, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2,
                         dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=1,
-                        inputs="deviation")
+                        inputs="deviation", baseline="measured")
     cur = CurriculumConfig(cases=2000, seed=100, train=train, retrain_epochs=60,
                            max_iterations=5, min_iterations=2, tolerance=0.03)
     return StudyPreset("quick", cur, compare_cases=2000, noisy_epochs=40,
@@ -65,7 +65,8 @@ def _quick() -> StudyPreset:
 
 def _paper() -> StudyPreset:
     train = TrainConfig(epochs=500, batch_size=128, lr0=1e-3, decay=1e-3, hidden=256,
-                        layers=2, dropout=0.2, n_train=4000, n_val=1000, seed=0)
+                        layers=2, dropout=0.2, n_train=4000, n_val=1000, seed=0,
+                        inputs="deviation", baseline="measured")
     cur = CurriculumConfig(cases=6000, seed=100, train=train, retrain_epochs=500,
                            max_iterations=15, min_iterations=2, tolerance=0.03)
     return StudyPreset("paper", cur, compare_cases=5000, noisy_epochs=500,
@@ -83,7 +84,9 @@ def _paper() -> StudyPreset:
 #: altitude trend, ``rhoguide.learning.model.INPUTS``): on the same 2000-case data and split
 #: after 250 epochs it lowered the mean error at guidance start from 9.25 to 8.71 % at the
 #: altitudes ahead (ideal 7.65) and from 15.0 to 12.8 % at those flown (ideal 5.5), and at the
-#: end of flight from 8.2 to 7.1 %. paper keeps the paper's 10 inputs.
+#: end of flight from 8.2 to 7.1 %. Both presets also train the network as a correction to the
+#: measured-density baseline (``rhoguide.learning.measured``; see ``rhoguide.learning.presets``
+#: for what it gained).
 PRESETS: dict[str, Callable[[], StudyPreset]] = {"quick": _quick, "paper": _paper}
 
 

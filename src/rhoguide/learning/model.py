@@ -102,6 +102,11 @@ class DensityLSTM(nn.Module):
     Sequence to sequence: ``forward`` returns a prediction at every step from the measurements
     up to that step (the network is causal). The z-score normaliser lives in float64 buffers
     (``feature_mean/std``, ``target_mean/std``) so a checkpoint is self-contained.
+
+    ``baseline="measured"``: the head's denormalised output is a correction added to the
+    measured-density baseline (``rhoguide.learning.measured.MeasuredBaseline``, eta at every
+    step); ``target_mean/std`` then normalise the per-step corrections, and the fitted
+    reference trend (buffer ``reference``) travels in the checkpoint too.
     """
 
     def __init__(

@@ -20,8 +20,15 @@ per epoch), val loss 1.09 -> 0.771, ``evaluate-density`` on the 100 test cases 6
 measured on the same data (best val loss, train time, machine shared with another run):
 1 layer x 64 0.774 (67 s); lr0 3e-3 0.742 (113 s); 120 epochs 0.744 (170 s); 2 x 128 0.759
 (216 s): none worth the time, so the preset keeps the paper's lr and 2 layers.
-quick also feeds the "deviation" input (``rhoguide.learning.model.INPUTS``; see
-``rhoguide.reproduce`` for what it gained); ``paper`` keeps the paper's 10 measurements.
+Both presets feed the "deviation" input (``rhoguide.learning.model.INPUTS``) and train the
+network as a correction to the measured-density baseline (``baseline="measured"``,
+``rhoguide.learning.measured``): the paper's architecture, loss and schedule are kept, only
+what goes in and what comes out changes. On the paper preset's 6000-case exponential-model data
+(1000 test cases, guidance start) a 2 x 64 network with both reached, after 100 epochs, 5.98 %
+mean error at the altitudes flown (1 Hz ideal 5.56) and 8.56 % ahead (ideal 7.61), within
+1.30x of the ideal at every altitude, and 2.3 % at the end of flight; the paper's formulation at
+2 x 256 after 183 epochs: 11.0 % flown, 8.95 % ahead, 2.05x, 6.5 % at the end.
+``--inputs measured --baseline none`` trains the paper's formulation exactly.
 See ``benchmarks/bench_lstm.py`` for the per-epoch times at 4000 cases.
 """
 
@@ -34,11 +41,11 @@ from rhoguide.learning.train import TrainConfig
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(
         epochs=500, batch_size=128, lr0=1e-3, decay=1e-3, hidden=256, layers=2, dropout=0.2,
-        n_train=4000, n_val=1000,
+        n_train=4000, n_val=1000, inputs="deviation", baseline="measured",
     ),
     "quick": TrainConfig(
         epochs=60, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2, dropout=0.2,
-        n_train=800, n_val=200, num_threads=1, inputs="deviation",
+        n_train=800, n_val=200, num_threads=1, inputs="deviation", baseline="measured",
     ),
 }
 
