@@ -245,6 +245,36 @@ def test_sampled_conditional_variance_is_the_ou_bridge() -> None:
     assert w[1, 0] == pytest.approx(-np.expm1(-2 * 10 * KM / L), rel=1e-12)
 
 
+def test_grid_conditional_variance_is_that_of_the_interpolated_chain() -> None:
+    """``grid=``: z on grid nodes, linear in between (how truth tables are realised).
+
+    A 5 m grid is the continuous process (the bridge to 1e-6); on TRUTH_GRID two samples in one
+    250 m cell pin the target exactly; off-node samples match a regression on 20000 realised,
+    interpolated chains (the MC variance of a variance estimate at n = 2e4 is ~1 %; 5 % is
+    5 sigma).
+    """
+    from rhoguide.atmosphere.mars import gauss_markov
+
+    targets = np.array([10.0, 30.1, 60.3, 70.77]) * KM
+    s = np.array([[80.0, 71.53, 70.12, 61.0, 59.9, 31.0, 29.5, 10.1, 9.95]]) * KM
+    fine = AltitudeGrid(-2e3, 5.0, 40_000)
+    np.testing.assert_allclose(sampled_conditional_variance(targets, s, grid=fine),
+                               sampled_conditional_variance(targets, s), rtol=0, atol=1e-6)
+    v = sampled_conditional_variance(targets, s, grid=TRUTH_GRID)
+    cont = sampled_conditional_variance(targets, s)
+    assert (v[0, -1] <= cont[0, -1]).all() and v[0, -1, 3] < 0.92 * cont[0, -1, 3]
+    same_cell = sampled_conditional_variance(
+        np.array([20.1 * KM]), np.array([[20.2 * KM, 20.05 * KM]]), grid=TRUTH_GRID)
+    assert same_cell[0, -1, 0] == pytest.approx(0.0, abs=1e-9)
+    rng = np.random.default_rng(1)
+    pts = np.array([71.53, 70.12, 70.77]) * KM
+    x = np.array([np.interp(pts, TRUTH_GRID.values, gauss_markov(TRUTH_GRID, CORRELATION_LENGTH,
+                                                                  rng)) for _ in range(20_000)])
+    coef = np.linalg.lstsq(x[:, :2], x[:, 2], rcond=None)[0]
+    realised = np.var(x[:, 2] - x[:, :2] @ coef)
+    assert realised == pytest.approx(v[0, 2, 3], rel=0.05)
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.floats(0.0, 130e3), min_size=1, max_size=30))
 def test_more_samples_never_add_variance(samples) -> None:

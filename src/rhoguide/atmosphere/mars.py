@@ -329,6 +329,7 @@ def sampled_conditional_variance(
     target_altitudes: ArrayLike,
     sample_altitudes: ArrayLike,
     correlation_length: float = CORRELATION_LENGTH,
+    grid: AltitudeGrid | None = None,
 ) -> np.ndarray:
     """Variance of z(h) given z exactly at every altitude sampled so far (1 Hz measurements).
 
@@ -346,6 +347,14 @@ def sampled_conditional_variance(
     Zero at a sampled altitude. A continuous profile above the vehicle (``ideal_relative_error``)
     is the limit of dense samples; at 1 Hz a descending entry samples every 0.3-1.6 km, so the
     altitudes between samples keep a bridge variance the measurements cannot remove.
+
+    ``grid``: the truth as it is realised (``TRUTH_GRID``, every 250 m): z drawn at the grid
+    nodes and linear in between (log density is interpolated linearly between table nodes).
+    That process is smoother than the continuous one below the node spacing: two samples in one
+    cell pin everything between them. The variance is then that of z(h) given the same nearest
+    samples above and below, from the nodes' exact covariance exp(-|dh|/L)
+    (``_grid_conditional_variance``). It matters where samples are dense: at the end of flight
+    (0.1-0.3 km apart) the continuous bridge overstates the error 1.2-1.3x at 8-60 km.
     """
     h = np.asarray(target_altitudes, dtype=float).ravel()
     s = np.asarray(sample_altitudes, dtype=float)
@@ -355,6 +364,8 @@ def sampled_conditional_variance(
     big = np.inf
     above = np.minimum.accumulate(np.where(flown & (sk >= h), sk, big), axis=-2)
     below = np.maximum.accumulate(np.where(flown & (sk <= h), sk, -big), axis=-2)
+    if grid is not None:
+        return _grid_conditional_variance(h, above, below, L, grid)
     a = (above - h) / L
     b = (h - below) / L
     with np.errstate(invalid="ignore", over="ignore"):
@@ -366,6 +377,45 @@ def sampled_conditional_variance(
                      np.where(np.isfinite(b), -np.expm1(-2.0 * b), 1.0)),
         )
     # sinh overflow for gaps of hundreds of L: the bridge tends to 1
+    return np.clip(np.nan_to_num(v, nan=1.0), 0.0, 1.0)
+
+
+def _grid_conditional_variance(
+    h: np.ndarray, above: np.ndarray, below: np.ndarray, L: float, grid: AltitudeGrid
+) -> np.ndarray:
+    """Var z(h) | z(above), z(below) for z Gauss-Markov on ``grid`` nodes, linear between
+    them; ``above``/``below`` +-inf where there is no such sample (shapes broadcast with h)."""
+
+    def nodes(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u = np.clip((np.nan_to_num(x, posinf=0.0, neginf=0.0) - grid.start) / grid.step,
+                    0.0, grid.count - 1.0)
+        k = np.minimum(np.floor(u), grid.count - 2.0)
+        return k, 1.0 - (u - k), u - k  # node index, weights of nodes k and k + 1
+
+    def cov(p: tuple[np.ndarray, ...], q: tuple[np.ndarray, ...]) -> np.ndarray:
+        kp, wp0, wp1 = p
+        kq, wq0, wq1 = q
+        out = 0.0
+        for dp, wp in ((0.0, wp0), (1.0, wp1)):
+            for dq, wq in ((0.0, wq0), (1.0, wq1)):
+                out = out + wp * wq * np.exp(-np.abs(kp + dp - kq - dq) * grid.step / L)
+        return out
+
+    t = nodes(np.broadcast_to(h, above.shape))
+    pa, pb = nodes(above), nodes(below)
+    has_a, has_b = np.isfinite(above), np.isfinite(below)
+    chh = cov(t, t)
+    caa, cbb, cab = cov(pa, pa), cov(pb, pb), cov(pa, pb)
+    cha, chb = cov(t, pa), cov(t, pb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        det = caa * cbb - cab * cab
+        both = chh - (cbb * cha * cha - 2.0 * cab * cha * chb + caa * chb * chb) / det
+        # a degenerate pair (both samples at one point): either one alone says it all
+        both = np.where(det > 1e-12 * caa * cbb, both, chh - cha * cha / caa)
+        only_a = chh - cha * cha / caa
+        only_b = chh - chb * chb / cbb
+    v = np.where(has_a & has_b, both,
+                 np.where(has_a, only_a, np.where(has_b, only_b, chh)))
     return np.clip(np.nan_to_num(v, nan=1.0), 0.0, 1.0)
 
 
@@ -415,6 +465,7 @@ def sampled_ideal_relative_error(
     n_samples: int = 20_000,
     seed: int = 0,
     correlation_length: float = CORRELATION_LENGTH,
+    grid: AltitudeGrid | None = None,
 ) -> np.ndarray:
     """Irreducible mean percent error [%] of any estimator fed noiseless 1 Hz measurements.
 
@@ -424,7 +475,9 @@ def sampled_ideal_relative_error(
     (..., T, K) for ``sample_altitudes`` (..., T) and K ``target_altitudes``: the bound after
     each step. Between samples it is the bridge error (~5 % at 60-80 km at perturbation scale 2,
     where 1 Hz samples are ~1.5 km apart); ahead of the vehicle it is
-    :func:`ideal_relative_error`.
+    :func:`ideal_relative_error`. ``grid``: the truth realised on grid nodes and linear in
+    between (see :func:`sampled_conditional_variance`).
     """
-    v = sampled_conditional_variance(target_altitudes, sample_altitudes, correlation_length)
+    v = sampled_conditional_variance(target_altitudes, sample_altitudes, correlation_length,
+                                     grid)
     return relative_error_given_variance(target_altitudes, v, rpscale, n_samples, seed)

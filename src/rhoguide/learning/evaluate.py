@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from rhoguide.atmosphere.base import TRUTH_GRID, AltitudeGrid
 from rhoguide.learning.dataset import TARGET_ALTITUDES_M
 
 
@@ -104,14 +105,17 @@ def _irreducible_table(rpscale: float, alt_bins: np.ndarray, n_samples: int) -> 
     ), dtype=np.float64)
 
 
-def _sampled_irreducible(rpscale: float, alt: np.ndarray, n_samples: int) -> np.ndarray:
+def _sampled_irreducible(
+    rpscale: float, alt: np.ndarray, n_samples: int, grid: AltitudeGrid | None = TRUTH_GRID
+) -> np.ndarray:
     """The 1 Hz-sample ideal predictor's mean percent error (n, T, 39) after every step of
-    every case (``rhoguide.atmosphere.sampled_ideal_relative_error``); ``alt`` (n, T) is NaN
-    beyond each case's length."""
+    every case (``rhoguide.atmosphere.sampled_ideal_relative_error``, the truth realised on
+    ``grid``); ``alt`` (n, T) is NaN beyond each case's length."""
     from rhoguide.atmosphere import sampled_ideal_relative_error
 
     return np.asarray(sampled_ideal_relative_error(
-        TARGET_ALTITUDES_M, alt, float(rpscale), n_samples=n_samples), dtype=np.float64)
+        TARGET_ALTITUDES_M, alt, float(rpscale), n_samples=n_samples, grid=grid),
+        dtype=np.float64)
 
 
 def _lookup(tab: np.ndarray, alt_bins: np.ndarray, alt: np.ndarray) -> np.ndarray:
@@ -131,6 +135,7 @@ def evaluate_density(
     n_trajectories: int = 50,
     irreducible: bool = True,
     irreducible_samples: int = 4000,
+    truth_grid: AltitudeGrid | None = TRUTH_GRID,
 ) -> DensityEvaluation:
     """Mean percent density error per (step, altitude) of ``model`` over ``dataset``.
 
@@ -149,6 +154,10 @@ def evaluate_density(
             measurements reaches 0 at flown altitudes. The continuous-profile version
             (``ideal_relative_error``: zero at and above the vehicle) goes to
             ``extra["irreducible_continuous_at_guidance_start_pct"]``.
+        truth_grid: the grid the truth atmospheres were realised on (z at its nodes, linear
+            in between; the built-in model's ``TRUTH_GRID``, 250 m), which the 1 Hz bound
+            accounts for; ``None``: a continuous Gauss-Markov truth (a looser bound where
+            samples are dense, 1.2-1.3x at the end of flight).
     """
     import torch
 
@@ -191,7 +200,7 @@ def evaluate_density(
     p_gs = None  # the bound at each case's guidance start (n_gs, 39)
     if irreducible:
         rps = float(np.nanmean(np.atleast_1d(_rpscale(ds))))
-        per = _sampled_irreducible(rps, alt, irreducible_samples)  # (n, T, 39)
+        per = _sampled_irreducible(rps, alt, irreducible_samples, truth_grid)  # (n, T, 39)
         with np.errstate(invalid="ignore", divide="ignore"):
             irr_step = np.where(valid[:, :, None], per, 0.0).sum(axis=0) / count[:, None]
         irr_step[count == 0] = np.nan
