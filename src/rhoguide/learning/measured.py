@@ -50,6 +50,8 @@ P02_LIMIT = hypersonic_pitot_factor()
 #: Altitude grid of the reference trend m(h): -5..200 km every 1 km.
 REFERENCE_H0_M, REFERENCE_DH_M, REFERENCE_COUNT = -5e3, 1e3, 206
 
+_REFERENCE_ALT_M = REFERENCE_H0_M + REFERENCE_DH_M * np.arange(REFERENCE_COUNT)
+
 _I_R, _I_V, _I_P02 = (FEATURES.index(k) for k in ("r", "V", "log10_p02"))
 
 
@@ -63,12 +65,8 @@ def measured_log_density(features: np.ndarray) -> np.ndarray:
 def reference_trend(alt: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """m(h): ``reference`` (on the -5..200 km grid) linearly interpolated at altitudes ``alt``
     (m), held beyond the grid; NaN altitudes give NaN."""
-    a = np.asarray(alt, dtype=np.float64)
-    u = np.clip((a - REFERENCE_H0_M) / REFERENCE_DH_M, 0.0, REFERENCE_COUNT - 1.0)
-    i = np.minimum(np.floor(np.nan_to_num(u)).astype(np.int64), REFERENCE_COUNT - 2)
-    w = u - i
-    ref = np.asarray(reference, dtype=np.float64)
-    return np.where(np.isfinite(a), ref[i] * (1.0 - w) + ref[i + 1] * w, np.nan)
+    return np.interp(np.asarray(alt, dtype=np.float64), _REFERENCE_ALT_M,
+                     np.asarray(reference, dtype=np.float64))
 
 
 def density_deviation(features: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -123,52 +121,62 @@ class MeasuredBaseline:
         self.decay_length = float(decay_length)
         self._reference = np.asarray(reference, dtype=np.float64)
         self._m_targets = reference_trend(self.altitudes, self._reference)
+        self._e_up = np.exp(self.altitudes / self.decay_length)
+        self._e_down = np.exp(-self.altitudes / self.decay_length)
         self.reset(0)
 
     def reset(self, n: int) -> None:
         """No measurement yet for ``n`` cases: the baseline is the reference trend."""
         n = int(n)
         k = self.altitudes.size
-        self.value = np.full((n, k), np.nan)  # interpolated log density where crossed
+        self.value = np.zeros((n, k))  # interpolated log density where ``known``
+        self.known = np.zeros((n, k), dtype=bool)  # target crossed between two samples
         self.h_prev = np.full(n, np.nan)
         self.l_prev = np.full(n, np.nan)
         self.deviation = np.zeros(n)
+        self._e_h = np.ones(n)  # exp(-h_prev / L) (1 before the first sample: deviation is 0)
 
     def step(self, features: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
         """Feed one raw feature row per case (N, 10); rows not ``active`` or without a valid
-        measurement (NaN, V = 0) hold their state. Returns the baseline (N, targets)."""
+        measurement (NaN, V = 0) hold their state. Returns the baseline (N, targets).
+
+        Written for small chunks (N ~ 50 in a campaign), where the cost is the number of NumPy
+        calls: no fancy indexing, and the decay exp(-|h - H| / L) as an outer product of
+        per-case and per-target exponentials instead of N x targets ``exp`` calls."""
         x = np.asarray(features, dtype=np.float64)
         h = x[:, _I_R] - R_MARS
         lrho = measured_log_density(x)
-        ok = np.isfinite(h) & np.isfinite(lrho)
+        ok = np.isfinite(h + lrho)
         if active is not None:
             ok &= np.asarray(active, dtype=bool)
-        if ok.any():
-            rows = np.flatnonzero(ok)
-            h1, l1 = h[rows], lrho[rows]
-            h0, l0 = self.h_prev[rows], self.l_prev[rows]
-            big_h = self.altitudes[None, :]
-            lo = np.minimum(h0, h1)[:, None]
-            hi = np.maximum(h0, h1)[:, None]
-            with np.errstate(invalid="ignore", divide="ignore"):
-                crossed = (big_h >= lo) & (big_h <= hi)  # False where h0 is NaN
-                dh = (h1 - h0)[:, None]
-                w = np.where(dh != 0.0, (big_h - h0[:, None]) / dh, 1.0)
-            interp = l0[:, None] + w * (l1 - l0)[:, None]
-            block = self.value[rows]
-            block[crossed] = interp[crossed]
-            self.value[rows] = block
-            self.h_prev[rows] = h1
-            self.l_prev[rows] = l1
-            self.deviation[rows] = l1 - reference_trend(h1, self._reference)
+        h0, l0 = self.h_prev, self.l_prev
+        if not ok.all():  # rows that hold: an empty span [h0, h0] that crosses nothing new
+            h = np.where(ok, h, h0)
+            lrho = np.where(ok, lrho, l0)
+        big_h = self.altitudes
+        lo = np.fmin(h0, h)[:, None]  # NaN (no previous sample) -> h: only H == h "crosses"
+        hi = np.fmax(h0, h)[:, None]
+        crossed = (big_h >= lo) & (big_h <= hi) & np.isfinite(h0)[:, None]
+        dh = h - h0
+        slope = np.divide(lrho - l0, dh, out=np.zeros_like(dh), where=dh != 0.0)
+        interp = l0[:, None] + (big_h - h0[:, None]) * slope[:, None]
+        np.copyto(self.value, interp, where=crossed)
+        self.known |= crossed
+        self.h_prev = h
+        self.l_prev = lrho
+        dev = lrho - reference_trend(h, self._reference)
+        self.deviation = np.where(ok, dev, self.deviation)
+        self._e_h = np.where(np.isfinite(h), np.exp(-np.nan_to_num(h) / self.decay_length),
+                             self._e_h)
         return self.current()
 
     def current(self) -> np.ndarray:
         """The baseline log10 rho (N, targets) after the steps fed so far."""
-        dist = np.abs(self.h_prev[:, None] - self.altitudes[None, :])
-        decay = np.where(np.isfinite(dist), np.exp(-dist / self.decay_length), 0.0)
-        ahead = self._m_targets[None, :] + self.deviation[:, None] * decay
-        return np.where(np.isfinite(self.value), self.value, ahead)
+        e_h = self._e_h[:, None]
+        # exp(-|h - H| / L): e^(-h/L) e^(H/L) below the vehicle, e^(h/L) e^(-H/L) above it
+        decay = np.minimum(e_h * self._e_up, self._e_down / e_h)
+        ahead = self._m_targets + self.deviation[:, None] * decay
+        return np.where(self.known, self.value, ahead)
 
 
 def log_density_to_eta(log10_rho: np.ndarray) -> np.ndarray:
