@@ -27,7 +27,7 @@ what goes in and what comes out changes. On the paper preset's 6000-case exponen
 (1000 test cases, guidance start) a 2 x 64 network with both reached, after 100 epochs, 5.98 %
 mean error at the altitudes flown (1 Hz ideal 5.31) and 8.56 % ahead (ideal 7.59), within
 1.30x of the ideal at every altitude, and 2.3 % at the end of flight; the paper's formulation at
-2 x 256 after 183 epochs: 11.0 % flown, 8.95 % ahead, 2.05x, 6.5 % at the end. The quick study
+2 x 256 after 183 epochs: 11.0 % flown, 8.95 % ahead, 2.14x, 6.5 % at the end. The quick study
 (``rhoguide reproduce --preset quick``) gets 5.60 / 8.30 % (ideal 5.25 / 7.64), 1.22x.
 ``--inputs measured --baseline none`` trains the paper's formulation exactly.
 See ``benchmarks/bench_lstm.py`` for the per-epoch times at 4000 cases.
