@@ -26,6 +26,11 @@ from rhoguide.atmosphere.mars import (
     wave_factor,
 )
 from rhoguide.atmosphere.marsgram import MarsGramProfiles, load_marsgram
+from rhoguide.atmosphere.posterior import (
+    DispersionPrior,
+    PosteriorBound,
+    posterior_predictive_error,
+)
 
 __all__ = [
     "CORRELATION_LENGTH",
@@ -35,15 +40,18 @@ __all__ = [
     "Atmosphere",
     "AtmosphereState",
     "AtmosphereTable",
+    "DispersionPrior",
     "ExponentialAtmosphere",
     "MarsAtmosphere",
     "MarsGramProfiles",
+    "PosteriorBound",
     "conditional_density",
     "dust_factor",
     "gravity",
     "hydrostatic_pressure",
     "ideal_relative_error",
     "load_marsgram",
+    "posterior_predictive_error",
     "relative_error_given_variance",
     "relative_sigma",
     "sampled_conditional_variance",

@@ -140,23 +140,32 @@ def evaluate_density_cmd(
         emit_json(d)
         return
     typer.echo(f"{d['n_cases']} cases ({d['subset']}); mean % error |rho_hat/rho - 1|; ideal: "
-               "the ideal predictor fed the same 1 Hz samples")
+               "the ideal predictor fed the same 1 Hz samples, knowing dust and wave; bayes: "
+               "the best estimate from those samples without knowing them")
     irr = d["irreducible_at_guidance_start_pct"]
     irr_end = d.get("irreducible_at_end_pct")
-    typer.echo(f"{'alt km':>7} {'guid.start':>10} {'ideal':>8} {'ratio':>6} {'end':>8} "
-               f"{'ideal':>8}")
+    bay = d.get("bayes_at_guidance_start_pct")
+    typer.echo(f"{'alt km':>7} {'guid.start':>10} {'ideal':>8} {'ratio':>6} {'bayes':>8} "
+               f"{'ratio':>6} {'end':>8} {'ideal':>8}")
     for j, h in enumerate(d["altitude_km"]):
         a = d["at_guidance_start_pct"][j]
         ideal = f"{irr[j]:8.3f} {a / irr[j]:6.2f}" if irr is not None else f"{'-':>8} {'-':>6}"
+        bayes = f"{bay[j]:8.3f} {a / bay[j]:6.2f}" if bay is not None else f"{'-':>8} {'-':>6}"
         ideal_end = f"{irr_end[j]:8.3f}" if irr_end is not None else f"{'-':>8}"
-        typer.echo(f"{h:7.0f} {a:10.3f} {ideal} {d['at_end_pct'][j]:8.3f} {ideal_end}")
+        typer.echo(f"{h:7.0f} {a:10.3f} {ideal} {bayes} {d['at_end_pct'][j]:8.3f} {ideal_end}")
     if "reconstruction_at_guidance_start_pct" in d:
         def pair(name: str) -> str:
             v = d.get(f"irreducible_{name}_at_guidance_start_pct")
-            ideal = f" (ideal {v:.2f} %)" if v is not None else ""
+            b = d.get(f"bayes_{name}_at_guidance_start_pct")
+            ideal = f" (ideal {v:.2f} %" if v is not None else " ("
+            ideal += f", bayes {b:.2f} %)" if b is not None else ")"
             return f"{d[f'{name}_at_guidance_start_pct']:.2f} %{ideal}"
 
         typer.echo(f"at guidance start (median {d['median_guidance_start_altitude_km']:.1f} km): "
                    f"altitudes flown {pair('reconstruction')}, ahead {pair('prediction')}")
+    for key, what in (("max_ratio_to_irreducible_at_guidance_start", "ideal"),
+                      ("max_ratio_to_bayes_at_guidance_start", "bayes")):
+        if d.get(key) is not None:
+            typer.echo(f"largest ratio to the {what} at guidance start: {d[key]:.3f}")
     if ev.figure:
         typer.echo(f"figure: {ev.figure}")

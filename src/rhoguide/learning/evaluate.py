@@ -95,6 +95,24 @@ def _rpscale(ds: xr.Dataset, default: float = 2.0) -> np.ndarray | float:
     return default if found is None else found
 
 
+def dispersion_prior(ds: xr.Dataset) -> Any:
+    """The ``DispersionPrior`` of the campaign a data set was built from (its
+    ``source_config``), or None when that is not the built-in model with uniform dust and wave
+    dispersions (MarsGRAM profiles, no perturbation, no config)."""
+    from rhoguide.atmosphere.posterior import DispersionPrior
+    from rhoguide.campaign.runner import CampaignConfig, truth_site
+    from rhoguide.errors import ConfigError
+
+    try:
+        cfg = CampaignConfig.from_dict(json.loads(ds.attrs.get("source_config", "") or "{}"))
+        spec = cfg.spec
+    except (TypeError, ValueError, KeyError, ConfigError):
+        return None
+    if spec.kind != "uniform" or spec.rpscale <= 0.0:
+        return None
+    return DispersionPrior(spec.dust, spec.wave_offset, spec.rpscale, truth_site(cfg.mission)[0])
+
+
 def _irreducible_table(rpscale: float, alt_bins: np.ndarray, n_samples: int) -> np.ndarray:
     """Continuous-profile ideal predictor's mean percent error (bins, 39): the truth known
     exactly at and above each vehicle altitude in ``alt_bins``."""
@@ -136,6 +154,8 @@ def evaluate_density(
     irreducible: bool = True,
     irreducible_samples: int = 4000,
     truth_grid: AltitudeGrid | None = TRUTH_GRID,
+    bayes: bool = True,
+    bayes_draws: int = 600,
 ) -> DensityEvaluation:
     """Mean percent density error per (step, altitude) of ``model`` over ``dataset``.
 
@@ -158,6 +178,12 @@ def evaluate_density(
             in between; the built-in model's ``TRUTH_GRID``, 250 m), which the 1 Hz bound
             accounts for; ``None``: a continuous Gauss-Markov truth (a looser bound where
             samples are dense, 1.2-1.3x at the end of flight).
+        bayes: also run, at each case's guidance start, the Bayes estimator that does not know
+            the case's dust and wave offset (``rhoguide.atmosphere.posterior``; prior from the
+            data set's campaign, ``dispersion_prior``; skipped when there is none): its
+            realised error goes to ``extra["bayes_at_guidance_start_pct"]`` with the network's
+            ratio to it, its posterior-expected error beside it. That, not the known-parameter
+            bound, is the best any estimator fed these measurements can do.
     """
     import torch
 
@@ -216,6 +242,30 @@ def evaluate_density(
                 round(float(v), 6) for v in cont.mean(axis=0)
             ]
         extra["perturbation_scale"] = rps
+    b_gs = None  # the Bayes estimator's realised error at guidance start (n_gs, 39)
+    prior = dispersion_prior(ds) if (bayes and rows.size) else None
+    if prior is not None:
+        from rhoguide.atmosphere.posterior import posterior_predictive_error
+        from rhoguide.learning.measured import measured_log_density
+
+        upto = np.arange(t_max)[None, :] <= gs[rows, None]
+        pb = posterior_predictive_error(
+            np.where(upto, alt[rows], np.nan),
+            np.where(upto, measured_log_density(feats[rows]), np.nan),
+            TARGET_ALTITUDES_M, prior, truth_density=rho[rows], n_draws=bayes_draws,
+            grid=truth_grid)
+        assert pb.realised_pct is not None
+        b_gs = pb.realised_pct
+        bayes_mean = b_gs.mean(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio_b = np.nanmean(at_gs[rows], axis=0) / bayes_mean
+        extra["bayes_at_guidance_start_pct"] = [round(float(v), 6) for v in bayes_mean]
+        extra["bayes_expected_at_guidance_start_pct"] = [
+            round(float(v), 6) for v in pb.expected_pct.mean(axis=0)]
+        extra["ratio_to_bayes_at_guidance_start"] = [round(float(v), 6) for v in ratio_b]
+        extra["max_ratio_to_bayes_at_guidance_start"] = float(np.nanmax(ratio_b))
+        extra["posterior_dust_sd_mean"] = float(np.mean(pb.dust_sd))
+        extra["posterior_wave_sd_mean"] = float(np.mean(pb.wave_sd))
     if rows.size:
         flown = TARGET_ALTITUDES_M[None, :] >= h_gs[:, None]  # (n_gs, 39) reconstruction
         e_gs = at_gs[rows]
@@ -224,6 +274,8 @@ def evaluate_density(
             extra[f"{name}_at_guidance_start_pct"] = _mean_or_nan(e_gs[sel])
             if p_gs is not None:
                 extra[f"irreducible_{name}_at_guidance_start_pct"] = _mean_or_nan(p_gs[sel])
+            if b_gs is not None:
+                extra[f"bayes_{name}_at_guidance_start_pct"] = _mean_or_nan(b_gs[sel])
     ev = DensityEvaluation(
         altitude_m=TARGET_ALTITUDES_M.copy(), step_index=np.arange(t_max), error_pct=error_pct,
         count=count,
