@@ -455,6 +455,11 @@ def test_evaluate_density(ds, tmp_path):
     for k in ("reconstruction_at_guidance_start_pct", "prediction_at_guidance_start_pct",
               "irreducible_reconstruction_at_guidance_start_pct"):
         assert np.isfinite(d[k]) and d[k] > 0
+    # synthetic cases are not the built-in model under uniform dispersions: no Bayes bound
+    # (the reproduce test covers it on a real campaign)
+    from rhoguide.learning.evaluate import dispersion_prior
+
+    assert dispersion_prior(ds) is None and "bayes_at_guidance_start_pct" not in d
 
 
 def test_cli_dataset_train_evaluate(cases, tmp_path):

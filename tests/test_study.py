@@ -93,6 +93,12 @@ def test_reproduce_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.Mon
     assert (out / "table_noiseless.csv").exists() and (out / "table_noisy.csv").exists()
     figs = list((out / "figures").glob("*.png"))
     assert len(figs) >= 7, figs
+    # the density stage ran on real campaign data: its paper dispersions give the Bayes bound
+    dens = json.loads((out / "density" / "density_error.json").read_text())
+    assert len(dens["bayes_at_guidance_start_pct"]) == 39
+    assert all(v > 0 for v in dens["bayes_at_guidance_start_pct"])
+    assert 0.0 < dens["posterior_dust_sd_mean"] < 1.0
+    assert "Bayes, dust and wave unknown" in report
 
     # interrupt after the comparison: forget the last stages, then resume; nothing earlier may
     # run again (the curriculum and campaigns would raise if called)

@@ -331,20 +331,25 @@ def _density_section(d: dict, figures: list[Path]) -> Any:
     irr = d.get("irreducible_at_guidance_start_pct") or nan
     cont = d.get("irreducible_continuous_at_guidance_start_pct") or nan
     irr_end = d.get("irreducible_at_end_pct") or nan
+    bay = d.get("bayes_at_guidance_start_pct") or nan
     rows = ["| altitude (km) | LSTM at guidance start (%) | ideal, 1 Hz samples (%) | ratio | "
-            "ideal, continuous profile (%) | LSTM at end (%) | ideal at end (%) |",
-            "|---|---|---|---|---|---|---|"]
-    for h, a, b, c, e, f in zip(d["altitude_km"], d["at_guidance_start_pct"], irr, cont,
-                                d["at_end_pct"], irr_end, strict=True):
-        rows.append(f"| {h:.0f} | {a:.2f} | {b:.2f} | {a / b:.2f} | {c:.2f} | {e:.2f} | "
-                    f"{f:.2f} |")
+            "Bayes, dust and wave unknown (%) | ratio | ideal, continuous profile (%) | "
+            "LSTM at end (%) | ideal at end (%) |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for h, a, b, g, c, e, f in zip(d["altitude_km"], d["at_guidance_start_pct"], irr, bay,
+                                   cont, d["at_end_pct"], irr_end, strict=True):
+        rows.append(f"| {h:.0f} | {a:.2f} | {b:.2f} | {a / b:.2f} | {g:.2f} | {a / g:.2f} | "
+                    f"{c:.2f} | {e:.2f} | {f:.2f} |")
     text = (
         "Mean percent error of the density predicted from the measurements so far, on held-out "
         "exponential-model cases, beside the irreducible error of the ideal causal predictor "
         "that knows each case's mean profile and the truth at every altitude measured so far "
         "(1 Hz samples; between two samples the truth's Gauss-Markov perturbation keeps a "
-        "bridge error). The continuous-profile column assumes the whole profile above the "
-        "vehicle known, which no 1 Hz estimator can reach.")
+        "bridge error). The Bayes column is the best estimate from the same samples without "
+        "knowing the case's dust and wave offset (exact posterior under the dispersions' "
+        "uniform prior, ``rhoguide.atmosphere.posterior``): what any onboard estimator can "
+        "reach. The continuous-profile column assumes the whole profile above the vehicle "
+        "known, which no 1 Hz estimator can reach.")
     if "reconstruction_at_guidance_start_pct" in d:
         text += (
             f" At guidance start (median altitude {d['median_guidance_start_altitude_km']:.1f} km)"
@@ -353,6 +358,8 @@ def _density_section(d: dict, figures: list[Path]) -> Any:
             f" %), altitudes ahead {d['prediction_at_guidance_start_pct']:.2f} % (ideal "
             f"{d.get('irreducible_prediction_at_guidance_start_pct', float('nan')):.2f} %); "
             "largest ratio to the ideal "
-            f"{d.get('max_ratio_to_irreducible_at_guidance_start') or float('nan'):.2f}.")
+            f"{d.get('max_ratio_to_irreducible_at_guidance_start') or float('nan'):.2f}, to "
+            "the Bayes estimate "
+            f"{d.get('max_ratio_to_bayes_at_guidance_start') or float('nan'):.2f}.")
     return ReportSection("Density accuracy of the first network (Figs. 5-6)", text,
                          table_md="\n".join(rows), figures=figures)
