@@ -14,8 +14,11 @@ from rhoguide.learning.curriculum import CurriculumConfig, run_curriculum
 from rhoguide.learning.dataset import build_dataset
 from rhoguide.learning.train import TrainConfig, train
 
+# the presets' formulation (deviation input, measured baseline), so the curriculum's warm starts
+# and the in-loop estimator run it end to end
 TINY_TRAIN = TrainConfig(epochs=3, batch_size=8, hidden=8, layers=2, dropout=0.0, n_train=24,
-                         n_val=8, device="cpu", seed=0, num_threads=1)
+                         n_val=8, device="cpu", seed=0, num_threads=1, inputs="deviation",
+                         baseline="measured")
 
 
 @pytest.fixture(scope="module")
