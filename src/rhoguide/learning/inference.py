@@ -127,6 +127,7 @@ class TorchLSTMStepper:
         self._torch = torch
         self.model = model.to(device).eval()
         self.device = torch.device(device)
+        self.baseline = _make_baseline(self.model)
         self.reset(0)
 
     def reset(self, n: int) -> None:
@@ -137,7 +138,6 @@ class TorchLSTMStepper:
             (torch.zeros(1, n, hd, device=self.device), torch.zeros(1, n, hd, device=self.device))
             for _ in range(layers)
         ]
-        self.baseline = _make_baseline(self.model)
         self.eta = np.tile(self.model.target_mean.cpu().numpy(), (n, 1))
         if self.baseline is not None:
             self.baseline.reset(n)
