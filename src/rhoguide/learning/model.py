@@ -263,7 +263,10 @@ def _atomic_torch_save(obj: Any, path: Path) -> None:
     os.close(fd)
     _default_mode(tmp)
     try:
-        torch.save(obj, tmp)
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

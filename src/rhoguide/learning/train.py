@@ -1,5 +1,6 @@
 """Training of the density LSTM (paper s. IV.C): Adam, lr_k = lr0 / (1 + decay k) per mini-batch,
-gradient-norm clipping at 1, masked sequence-to-sequence MSE in normalised space.
+the L2 norm of each parameter's gradient clipped at 1 (``TrainConfig.clip``), masked
+sequence-to-sequence MSE in normalised space.
 
 Variable-length sequences are batched by **padding + mask with batches grouped by length**:
 each epoch the training cases are sorted by length (ties broken at random), cut into
@@ -43,6 +44,16 @@ LOSS_WEIGHTINGS: tuple[str, ...] = ("uniform", "information")
 #: bridge variance half-way between 1 Hz samples 0.8 km apart (L = 8.1 km), the closest the
 #: data's samples come at 60-80 km, so no element weighs more than the data can resolve.
 LOSS_WEIGHT_FLOOR: float = 0.05
+#: Gradient clipping rules of ``TrainConfig.clip``: "parameter" limits the L2 norm of each
+#: parameter tensor's gradient to ``clip_norm`` (the paper, s. IV.C); "global" limits the norm
+#: of all gradients stacked together (``torch.nn.utils.clip_grad_norm_``).
+CLIP_MODES: tuple[str, ...] = ("parameter", "global")
+#: ``TrainConfig`` fields that must match for ``train(resume=True)`` to continue a run: all that
+#: change the result. ``epochs`` may grow; ``device`` and ``num_threads`` change only speed.
+RESUME_MUST_MATCH: tuple[str, ...] = (
+    "batch_size", "lr0", "decay", "clip_norm", "clip", "seed", "hidden", "layers", "dropout",
+    "n_train", "n_val", "loss_weighting", "inputs", "baseline",
+)
 
 
 @dataclass(frozen=True)
@@ -54,6 +65,8 @@ class TrainConfig:
     lr0: float = 1e-3
     decay: float = 1e-3  # lr_k = lr0 / (1 + decay * k), k = mini-batch iteration
     clip_norm: float = 1.0
+    #: "parameter" (the paper: each parameter's gradient norm <= clip_norm) or "global"
+    clip: str = "parameter"
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
     hidden: int = 256
@@ -87,11 +100,18 @@ class TrainConfig:
             raise ValueError(
                 f"loss_weighting must be one of {LOSS_WEIGHTINGS}, got {self.loss_weighting!r}"
             )
+        if self.clip not in CLIP_MODES:
+            raise ValueError(f"clip must be one of {CLIP_MODES}, got {self.clip!r}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device must be auto, cpu or cuda, got {self.device!r}")
         for name in ("epochs", "batch_size", "hidden", "layers", "n_train"):
-            if getattr(self, name) < (0 if name == "epochs" else 1):
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("lr0", "clip_norm"):
+            if not math.isfinite(getattr(self, name)) or getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not math.isfinite(self.decay) or self.decay < 0:
+            raise ValueError(f"decay must be >= 0, got {self.decay}")
         if self.n_val < 1:
             raise ValueError(f"n_val must be >= 1, got {self.n_val}")
         if self.num_threads is not None and self.num_threads < 1:
@@ -293,15 +313,20 @@ def train(
     The data set is split with ``split(ds, n_train, n_val, rest, seed)``; the normaliser is fit
     on the training split. ``last.pt`` (weights, optimizer, scheduler, RNG states, epoch,
     history) is written atomically after every epoch and ``best.pt`` whenever the validation
-    loss improves. ``resume=True`` continues from ``last.pt`` exactly (same losses as an
-    uninterrupted run on the same device). ``init_model`` warm-starts from a trained model
+    loss improves; ``history.json`` after every epoch and ``loss.png`` at least every
+    ``PLOT_EVERY_S`` seconds and at the end (also when interrupted). ``resume=True`` continues
+    from ``last.pt`` exactly (same losses as an uninterrupted run on the same device); it
+    refuses a ``last.pt`` written with different options (``RESUME_MUST_MATCH``) or data, and
+    starts from the beginning only when ``out_dir`` holds no checkpoint. Without ``resume``
+    a folder that already holds a checkpoint is refused, never overwritten. Checkpoint temp
+    files left by a killed run are removed. ``init_model`` warm-starts from a trained model
     (weights and normaliser; its architecture overrides hidden/layers/dropout).
     Reproducible on CPU for a fixed seed.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     last_path, best_path = out / "last.pt", out / "best.pt"
     history_path, plot_path = out / "history.json", out / "loss.png"
+    _claim_folder(out, resume)
     ds = dataset if isinstance(dataset, xr.Dataset) else open_dataset(dataset)
     if init_model is not None:
         mc = init_model.config
@@ -345,12 +370,17 @@ def train(
             if saved != asdict(model.config):
                 raise ValueError(f"{last_path} has model {saved}, config asks "
                                  f"{asdict(model.config)}")
+            _check_same_run(last_path, obj, config, str(ds.attrs.get("dataset_id", "")),
+                            [int(v) for v in te["case_index"].values])
             model.load_state_dict(obj["state_dict"])
             opt.load_state_dict(obj["optimizer_state"])
             sched.load_state_dict(obj["scheduler_state"])
             _set_rng_state(gen, obj["rng_state"])
             history = {k: list(v) for k, v in obj["history"].items()}
             start, best_val, best_epoch = obj["epoch"], obj["best_val_loss"], obj["best_epoch"]
+            if start > config.epochs:
+                raise ValueError(f"{last_path} is at epoch {start}, beyond epochs "
+                                 f"{config.epochs}: pass epochs >= {start}")
 
         train_data = _prepare(model, tr, device, config.loss_weighting)
         val_data = _prepare(model, va, device, config.loss_weighting)
@@ -361,9 +391,14 @@ def train(
         }
         cfg = asdict(config)
         n_batches = math.ceil(config.n_train / config.batch_size)
+        if resume and start and best_epoch == start and _saved_epoch(best_path) != start:
+            # killed between the two saves of the best epoch: last.pt holds its weights
+            save_checkpoint(best_path, model, cfg, None, start, history, split=split_info,
+                            best_val_loss=best_val, best_epoch=best_epoch)
+        plotted = time.monotonic()
 
         bar = _progress(progress)
-        with bar:
+        with bar, _plot_on_interrupt(history, plot_path):
             task = bar.add_task("training", total=(config.epochs - start) * n_batches,
                                 loss="")
             for epoch in range(start, config.epochs):
@@ -375,7 +410,7 @@ def train(
                     opt.zero_grad(set_to_none=True)
                     loss = sequence_loss(model.normalised_forward(x), y, ln, w)
                     loss.backward()
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip_norm)
+                    clip_gradients(model.parameters(), config.clip_norm, config.clip)
                     opt.step()
                     sched.step()
                     n_steps = int(ln.sum())
@@ -391,16 +426,23 @@ def train(
                 history["epoch_time_s"].append(time.perf_counter() - t0)
                 bar.update(task, loss=f"epoch {epoch + 1}/{config.epochs} "
                                       f"train {train_loss:.4g} val {val_loss:.4g}")
-                if val_loss < best_val:
+                improved = val_loss < best_val
+                if improved:
                     best_val, best_epoch = val_loss, epoch + 1
-                    save_checkpoint(best_path, model, cfg, None, epoch + 1, history,
-                                    split=split_info, best_val_loss=best_val,
-                                    best_epoch=best_epoch)
+                # last.pt first: a kill before best.pt is written is repaired on resume
                 save_checkpoint(
                     last_path, model, cfg, opt.state_dict(), epoch + 1, history,
                     scheduler_state=sched.state_dict(), rng_state=_rng_state(gen),
                     split=split_info, best_val_loss=best_val, best_epoch=best_epoch,
                 )
+                if improved:
+                    save_checkpoint(best_path, model, cfg, None, epoch + 1, history,
+                                    split=split_info, best_val_loss=best_val,
+                                    best_epoch=best_epoch)
+                write_json_atomic(history_path, history)
+                if time.monotonic() - plotted > PLOT_EVERY_S:
+                    plot_losses(history["train_loss"], history["val_loss"], plot_path)
+                    plotted = time.monotonic()
 
     write_json_atomic(history_path, history)
     plot = plot_losses(history["train_loss"], history["val_loss"], plot_path) \
@@ -411,6 +453,86 @@ def train(
     model.eval()
     return TrainResult(out, last_path, best_path, history_path, plot, history, best_epoch,
                        float(best_val), model.cpu())
+
+
+#: Longest time between two redraws of ``loss.png`` during training, s.
+PLOT_EVERY_S: float = 60.0
+_TEMP_GLOBS: tuple[str, ...] = ("last.pt.*.tmp", "best.pt.*.tmp", ".history.json.*.tmp")
+
+
+def clip_gradients(params: Any, max_norm: float, mode: str = "parameter") -> None:
+    """Clip gradients in place (``TrainConfig.clip``): "parameter" scales each parameter's
+    gradient whose L2 norm exceeds ``max_norm`` down to it; "global" scales all of them by
+    one factor so that their joint norm is at most ``max_norm``."""
+    if mode == "global":
+        torch.nn.utils.clip_grad_norm_(params, max_norm)
+        return
+    if mode != "parameter":
+        raise ValueError(f"clip must be one of {CLIP_MODES}, got {mode!r}")
+    for p in params:
+        if p.grad is not None:
+            norm = torch.linalg.vector_norm(p.grad.detach())
+            p.grad.detach().mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))
+
+
+def _claim_folder(out: Path, resume: bool) -> None:
+    """Create ``out``, refuse to overwrite a run in it and remove stale checkpoint temp files."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    if not os.access(out, os.W_OK):
+        raise ValueError(f"--out {out} is not writable")
+    last, best = out / "last.pt", out / "best.pt"
+    if not resume and (last.exists() or best.exists()):
+        held = last if last.exists() else best
+        raise ValueError(f"{out} already holds a training run ({held.name}, epoch "
+                         f"{_saved_epoch(held)}): pass --resume to continue it or choose "
+                         "another --out; nothing was overwritten")
+    if resume and not last.exists() and best.exists():
+        raise ValueError(f"{out} holds best.pt but no last.pt to resume from; resuming would "
+                         "overwrite best.pt: move it or choose another --out")
+    for pattern in _TEMP_GLOBS:
+        for tmp in out.glob(pattern):
+            tmp.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def _plot_on_interrupt(history: dict[str, list[float]], path: Path) -> Iterator[None]:
+    """Draw ``loss.png`` from the epochs done when training is interrupted."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        if history["train_loss"]:
+            plot_losses(history["train_loss"], history["val_loss"], path)
+        raise
+
+
+def _saved_epoch(path: Path) -> int | None:
+    """The epoch recorded in a checkpoint, None if it is missing or unreadable."""
+    try:
+        return int(torch.load(path, map_location="cpu", weights_only=True)["epoch"])
+    except Exception:
+        return None
+
+
+def _check_same_run(
+    path: Path, obj: dict[str, Any], config: TrainConfig, dataset_id: str, test_index: list[int]
+) -> None:
+    """Raise ValueError naming every result-changing option or data difference between the
+    run that wrote ``path`` and ``config``."""
+    saved = dict(obj.get("training_config") or {})
+    saved.setdefault("clip", "global")  # written before the option existed: the global norm
+    now = asdict(config)
+    diffs = [f"{k} {saved[k]!r} (checkpoint) vs {now[k]!r} (now)"
+             for k in RESUME_MUST_MATCH if k in saved and saved[k] != now[k]]
+    sp = obj.get("split") or {}
+    if sp.get("dataset_id") and dataset_id and sp["dataset_id"] != dataset_id:
+        diffs.append(f"data set {sp['dataset_id']!r} (checkpoint) vs {dataset_id!r} (now)")
+    elif "test_case_index" in sp and list(sp["test_case_index"]) != test_index:
+        diffs.append("the data set's train/validation/test split differs")
+    if diffs:
+        raise ValueError(f"{path} was written by a different run: " + "; ".join(diffs)
+                         + ". Resume with the same options or train into another --out")
 
 
 def _progress(enabled: bool) -> Any:
