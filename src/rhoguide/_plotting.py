@@ -84,6 +84,7 @@ def plot_density_error(
     irreducible_pct: ArrayLike | None = None,
     *,
     max_trajectories: int = 50,
+    band_pct: ArrayLike | None = None,
 ) -> Path:
     """Fig. 6: mean percent density error over time step and target altitude.
 
@@ -93,7 +94,8 @@ def plot_density_error(
     ``max_trajectories``) in red and a white vertical line at ``guidance_start_step``. Right:
     error profiles at the steps ``slices`` (nearest stored step; default five evenly spaced);
     ``irreducible_pct`` (S, J), the error of the ideal causal predictor, dashed in the same
-    colour at the same steps.
+    colour at the same steps; ``band_pct`` (S, J), the mean half-width of the network's
+    calibrated 68 % density band, dotted in the same colour.
     """
     err = np.asarray(error_pct, dtype=float)
     steps = np.asarray(step_index, dtype=float).ravel()
@@ -105,6 +107,9 @@ def plot_density_error(
     irr = None if irreducible_pct is None else np.asarray(irreducible_pct, dtype=float)
     if irr is not None and irr.shape != err.shape:
         raise ValueError(f"irreducible_pct must have shape {err.shape}, got {irr.shape}")
+    band = None if band_pct is None else np.asarray(band_pct, dtype=float)
+    if band is not None and band.shape != err.shape:
+        raise ValueError(f"band_pct must have shape {err.shape}, got {band.shape}")
 
     fig, (ax, ax_s) = new_figure(ncols=2)
     finite = err[np.isfinite(err) & (err > 0)]
@@ -166,6 +171,9 @@ def plot_density_error(
                 ls="--",
                 label="ideal predictor" if i == 0 else None,
             )
+        if band is not None:
+            ax_s.plot(band[r], h_km, color=color, lw=1.0, ls=":",
+                      label="68 % band half-width" if i == 0 else None)
     pos = np.concatenate([err[rows].ravel(), irr[rows].ravel() if irr is not None else []])
     pos = pos[np.isfinite(pos)]
     if pos.size and pos.min() > 0:

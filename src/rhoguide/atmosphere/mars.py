@@ -132,15 +132,67 @@ def fitted_mean_log_density(altitude: ArrayLike, latitude: float) -> np.ndarray:
     return out
 
 
+#: Correlation length [m] of the thermal structure (``thermal_factor``): the vertical scale of
+#: Mars' large-scale temperature structure (inversions, the polar warming), several times the
+#: 8.1 km of GRAM's random perturbation.
+THERMAL_CORRELATION_LENGTH = 20_000.0
+#: Random cosines summed by ``thermal_factor`` (a random-Fourier-feature Gaussian process).
+THERMAL_TERMS = 8
+#: Bounds of the relative temperature change: a mean temperature below 0.4x or above 1.6x the
+#: model's is outside Mars' climate (CO2 condensation near 145 K; the warmest dusty days).
+THERMAL_LIMITS = (-0.6, 0.6)
+#: Floor of the changed temperature [K]: below it CO2 condenses at martian pressures.
+THERMAL_T_FLOOR = 100.0
+
+
+def thermal_factor(altitude: ArrayLike, offset: float, sd: float, seed: int) -> np.ndarray:
+    """Relative temperature change eps(h) = offset + sd * u(h) of a thermal-structure draw.
+
+    u(h) is a unit-variance smooth Gaussian process with a squared-exponential correlation of
+    length ``THERMAL_CORRELATION_LENGTH`` (``THERMAL_TERMS`` random cosines, seeded by
+    ``seed``); eps is clipped to ``THERMAL_LIMITS``. ``sd == 0`` gives the constant offset.
+    """
+    h = np.asarray(altitude, dtype=float)
+    eps = np.full(h.shape, float(offset))
+    if sd > 0.0:
+        rng = np.random.default_rng([int(seed), 7919])
+        omega = rng.normal(0.0, 1.0 / THERMAL_CORRELATION_LENGTH, THERMAL_TERMS)
+        phase = rng.uniform(0.0, 2.0 * math.pi, THERMAL_TERMS)
+        u = np.sqrt(2.0 / THERMAL_TERMS) * np.cos(np.multiply.outer(h, omega) + phase).sum(-1)
+        eps = eps + sd * u
+    return np.clip(eps, *THERMAL_LIMITS)
+
+
+def _rethermalise(h: np.ndarray, p: np.ndarray, t: np.ndarray, eps: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hydrostatic column at temperature t (1 + eps) with the pressure at h = 0 kept:
+    d ln p / dh = -g / (R T') integrated by the trapezoid rule from the surface."""
+    from rhoguide.atmosphere.base import gravity
+
+    t2 = np.maximum(t * (1.0 + eps), THERMAL_T_FLOOR)
+    f = -gravity(h) / (R_GAS_MARS * t2)
+    lnp = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(h))])
+    i0 = int(np.argmin(np.abs(h)))
+    p2 = np.exp(lnp - lnp[i0] + np.log(p[i0]))
+    return p2 / (R_GAS_MARS * t2), p2, t2
+
+
 @lru_cache(maxsize=256)
 def _mean_arrays(
-    dust: float, wave_offset: float, latitude: float
+    dust: float, wave_offset: float, latitude: float,
+    thermal: tuple[float, float, int] = (0.0, 0.0, 0),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean density, pressure, temperature on TRUTH_GRID (cached: many cases share a mean)."""
+    """Mean density, pressure, temperature on TRUTH_GRID (cached: many cases share a mean).
+
+    ``thermal = (offset, sd, seed)``: the mean temperature times 1 + ``thermal_factor``, the
+    column re-integrated hydrostatically with its surface pressure kept (before the wave
+    offset); (0, 0, seed) leaves the mean unchanged."""
     h = TRUTH_GRID.values
     rho = np.exp(fitted_mean_log_density(h, latitude)) * dust_factor(h, dust)
     p = hydrostatic_pressure(h, rho)
     t = p / (rho * R_GAS_MARS)
+    if thermal[0] != 0.0 or thermal[1] != 0.0:
+        rho, p, t = _rethermalise(h, p, t, thermal_factor(h, *thermal))
     w = wave_factor(h, wave_offset)
     out = (rho * w, p * w, t)
     for a in out:
@@ -159,7 +211,14 @@ class MarsAtmosphere(Atmosphere):
 
     Parameters: ``dust`` optical depth [0.1, 3]; ``wave_offset`` GRAM WaveA0 [0, 3];
     ``seed`` integer >= 0 (numpy Generator; same seed, same profile bit for bit);
-    ``rpscale`` perturbation scale [0, 2]; ``latitude`` [rad], ``longitude`` [rad].
+    ``rpscale`` perturbation scale [0, 2]; ``latitude`` [rad], ``longitude`` [rad];
+    ``thermal_offset`` and ``thermal_sd``: the mean profile's temperature changed by the
+    relative amount :func:`thermal_factor` (offset plus a smooth random structure of standard
+    deviation ``thermal_sd``, seeded by ``thermal_seed``) with the surface pressure kept, so
+    that the whole column is re-derived hydrostatically: a colder atmosphere (a polar winter)
+    is denser near the ground and much thinner aloft, a warmer one the reverse. GRAM has no
+    such knob; real MarsGRAM columns at other sites and seasons differ from this model's mean
+    in exactly this way (``docs/robustness.md``).
     """
 
     def __init__(
@@ -170,15 +229,23 @@ class MarsAtmosphere(Atmosphere):
         rpscale: float = 1.0,
         latitude: float = 46.0 * DEG,
         longitude: float = 95.0 * DEG,
+        thermal_offset: float = 0.0,
+        thermal_sd: float = 0.0,
+        thermal_seed: int = 0,
     ) -> None:
         self.dust = check_range("dust", dust, DUST_MIN, DUST_MAX)
+        self.thermal_offset = check_range("thermal_offset", thermal_offset, *THERMAL_LIMITS)
+        self.thermal_sd = check_range("thermal_sd", thermal_sd, 0.0, THERMAL_LIMITS[1])
+        self.thermal_seed = _check_seed(thermal_seed)
         self.wave_offset = check_range("wave_offset", wave_offset, 0.0, 3.0)
         self.seed = _check_seed(seed)
         self.rpscale = check_range("rpscale", rpscale, 0.0, RPSCALE_MAX)
         self.latitude = check_range("latitude", latitude, -math.pi / 2, math.pi / 2, "rad")
         self.longitude = check_range("longitude", longitude, -2 * math.pi, 2 * math.pi, "rad")
         self.correlation_length = CORRELATION_LENGTH
-        rho_m, p_m, t_m = _mean_arrays(self.dust, self.wave_offset, self.latitude)
+        rho_m, p_m, t_m = _mean_arrays(
+            self.dust, self.wave_offset, self.latitude,
+            (float(self.thermal_offset), float(self.thermal_sd), self.thermal_seed))
         self._mean = AtmosphereTable(TRUTH_GRID, rho_m, p_m, t_m, sound_speed(t_m))
         h = TRUTH_GRID.values
         z = gauss_markov(TRUTH_GRID, self.correlation_length, np.random.default_rng(self.seed))
@@ -202,7 +269,11 @@ class MarsAtmosphere(Atmosphere):
         return (
             f"MarsAtmosphere(dust={self.dust!r}, wave_offset={self.wave_offset!r}, "
             f"seed={self.seed!r}, rpscale={self.rpscale!r}, latitude={self.latitude!r}, "
-            f"longitude={self.longitude!r})"
+            f"longitude={self.longitude!r}"
+            + (f", thermal_offset={self.thermal_offset!r}, thermal_sd={self.thermal_sd!r}, "
+               f"thermal_seed={self.thermal_seed!r}"
+               if self.thermal_offset or self.thermal_sd else "")
+            + ")"
         )
 
     def state(self, altitude: ArrayLike) -> AtmosphereState:

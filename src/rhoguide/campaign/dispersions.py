@@ -17,6 +17,15 @@ Spec strings (what ``--dispersions`` and :attr:`CampaignConfig.dispersions` take
     user-defined uniform ranges (a single number fixes a parameter; omitted keys keep the
     ``paper`` values). Ranges are validated: dust in [0.1, 3.0], wave offset in [0.1, 3.0],
     perturbation scale in [0, 2] (GRAM's cap).
+``uniform:...,thermal=LO..HI,thermal_sd=X``
+    also change the mean profile's temperature by a relative offset U(LO, HI) plus a smooth
+    random altitude structure of standard deviation X, the column re-derived hydrostatically
+    with its surface pressure kept (``rhoguide.atmosphere.mars.thermal_factor``): the
+    site-and-season variability of real atmospheres, which dust and wave offset do not reach.
+``mix:SPEC1|SPEC2|...``
+    a mixture: case *i* is case *i // K* of component *i mod K* (K components; a ``gram:``
+    component flies its profile *i // K*), drawn with that component's rules from the same
+    ``(seed, i)`` stream. Components may not be mixtures.
 ``gram:PATH``
     case *i* flies profile *i* of ``rhoguide.atmosphere.load_marsgram(PATH)``. Profiles are
     **not** wrapped: a campaign with more cases than profiles is refused (a wrapped campaign
@@ -30,6 +39,7 @@ depend on the spec.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -60,7 +70,8 @@ _DUST_LIMITS = (0.1, 3.0)
 _WAVE_LIMITS = (0.1, 3.0)
 _RPSCALE_LIMITS = (0.0, 2.0)
 _SCALE_LIMITS = (0.1, 10.0)
-PRESETS: tuple[str, ...] = ("paper", "nominal", "uniform:...", "gram:PATH")
+_THERMAL_LIMITS = (-0.5, 0.5)
+PRESETS: tuple[str, ...] = ("paper", "nominal", "uniform:...", "gram:PATH", "mix:A|B")
 
 
 @dataclass(frozen=True)
@@ -80,21 +91,35 @@ class DispersionSpec:
             outside what dust and wave offset reach.
     """
 
-    kind: Literal["uniform", "gram"]
+    kind: Literal["uniform", "gram", "mix"]
     dust: tuple[float, float] = (0.1, 3.0)
     wave_offset: tuple[float, float] = (1.5, 2.5)
     rpscale: float = 2.0
     gram_path: str | None = None
     name: str = "paper"
     scale: tuple[float, float] = (1.0, 1.0)
+    #: (low, high) of the uniform relative mean-temperature offset [-]
+    thermal: tuple[float, float] = (0.0, 0.0)
+    #: standard deviation of the smooth thermal structure [-]
+    thermal_sd: float = 0.0
+    #: the components of a ``mix:`` spec
+    components: tuple[DispersionSpec, ...] = ()
 
     def __post_init__(self) -> None:
+        if self.kind == "mix":
+            if len(self.components) < 2:
+                raise ConfigError("dispersions mix: needs at least two components, "
+                                  "e.g. mix:paper|gram:PATH")
+            if any(c.kind == "mix" for c in self.components):
+                raise ConfigError("dispersions mix: a component cannot itself be a mixture")
+            return
         if self.kind == "gram":
             if not self.gram_path:
                 raise ConfigError("dispersions gram:PATH needs a path")
             return
         if self.kind != "uniform":
-            raise ConfigError(f"dispersion kind must be 'uniform' or 'gram', got {self.kind!r}")
+            raise ConfigError(f"dispersion kind must be 'uniform', 'gram' or 'mix', got "
+                              f"{self.kind!r}")
         for field, (lo, hi), limits in (
             ("dust", self.dust, _DUST_LIMITS),
             ("wave", self.wave_offset, _WAVE_LIMITS),
@@ -109,6 +134,17 @@ class DispersionSpec:
         if self.scale[0] > self.scale[1]:
             raise ConfigError(f"dispersions scale range {self.scale[0]}..{self.scale[1]} has "
                               "low > high")
+        check_range("dispersions thermal low", self.thermal[0], *_THERMAL_LIMITS)
+        check_range("dispersions thermal high", self.thermal[1], *_THERMAL_LIMITS)
+        if self.thermal[0] > self.thermal[1]:
+            raise ConfigError(f"dispersions thermal range {self.thermal[0]}..{self.thermal[1]} "
+                              "has low > high")
+        check_range("dispersions thermal_sd", self.thermal_sd, 0.0, 0.3)
+
+    @property
+    def thermal_active(self) -> bool:
+        """Whether cases of this spec change the mean profile's temperature."""
+        return self.thermal != (0.0, 0.0) or self.thermal_sd > 0.0
 
     @classmethod
     def paper(cls) -> DispersionSpec:
@@ -127,15 +163,30 @@ class DispersionSpec:
         wave_offset: tuple[float, float] | float = (1.5, 2.5),
         rpscale: float = 2.0,
         scale: tuple[float, float] | float = (1.0, 1.0),
+        thermal: tuple[float, float] | float = (0.0, 0.0),
+        thermal_sd: float = 0.0,
     ) -> DispersionSpec:
         """A user-defined uniform spec (validated ranges, see the module docstring)."""
         d = _as_range(dust)
         w = _as_range(wave_offset)
         f = _as_range(scale)
+        t = _as_range(thermal)
         name = f"uniform:dust={_fmt(d)},wave={_fmt(w)},rpscale={float(rpscale):g}"
         if f != (1.0, 1.0):
             name += f",scale={_fmt(f)}"
-        return cls("uniform", d, w, float(rpscale), None, name, f)
+        if t != (0.0, 0.0):
+            name += f",thermal={_fmt(t)}"
+        if thermal_sd:
+            name += f",thermal_sd={float(thermal_sd):g}"
+        return cls("uniform", d, w, float(rpscale), None, name, f, t, float(thermal_sd))
+
+    @classmethod
+    def mix(cls, components: tuple[DispersionSpec, ...] | list[DispersionSpec]
+            ) -> DispersionSpec:
+        """A mixture: case i is case i // K of component i mod K."""
+        comps = tuple(components)
+        return cls("mix", (math.nan, math.nan), (math.nan, math.nan), math.nan, None,
+                   "mix:" + "|".join(c.name for c in comps), components=comps)
 
     @classmethod
     def gram(cls, path: str) -> DispersionSpec:
@@ -164,19 +215,26 @@ def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
         return DispersionSpec.paper()
     if s == "nominal":
         return DispersionSpec.nominal()
+    if s.startswith("mix:"):
+        parts = [p.strip() for p in s[len("mix:"):].split("|")]
+        if any(not p for p in parts):
+            raise ConfigError(f"dispersions = {s!r}: an empty mix component; expected "
+                              "mix:SPEC1|SPEC2|...")
+        return DispersionSpec.mix([parse_dispersions(p) for p in parts])
     if s.startswith("gram:"):
         return DispersionSpec.gram(s[len("gram:"):])
     if s.startswith("uniform:") or s == "uniform":
         kwargs: dict[str, tuple[float, float] | float] = {}
         body = s[len("uniform:"):] if ":" in s else ""
         keys = {"dust": "dust", "wave": "wave_offset", "wave_offset": "wave_offset",
-                "rpscale": "rpscale", "scale": "scale"}
+                "rpscale": "rpscale", "scale": "scale", "thermal": "thermal",
+                "thermal_sd": "thermal_sd"}
         for item in filter(None, (p.strip() for p in body.split(","))):
             key, sep, val = item.partition("=")
             if not sep or key.strip() not in keys:
                 raise ConfigError(
                     f"dispersions: bad item {item!r}; expected dust=LO..HI, wave=LO..HI, "
-                    "rpscale=X, scale=LO..HI"
+                    "rpscale=X, scale=LO..HI, thermal=LO..HI, thermal_sd=X"
                 )
             try:
                 lo, _, hi = val.partition("..")
@@ -185,11 +243,11 @@ def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
                 raise ConfigError(f"dispersions: {key.strip()} value {val!r} is not a number "
                                   "or a range LO..HI") from None
             name = keys[key.strip()]
-            kwargs[name] = rng[0] if name == "rpscale" else rng
+            kwargs[name] = rng[0] if name in ("rpscale", "thermal_sd") else rng
         return DispersionSpec.uniform(**kwargs)  # type: ignore[arg-type]
     raise ConfigError(
-        f"dispersions = {s!r} is not one of: paper, nominal, gram:PATH, "
-        "uniform:dust=LO..HI,wave=LO..HI,rpscale=X"
+        f"dispersions = {s!r} is not one of: paper, nominal, gram:PATH, mix:A|B, "
+        "uniform:dust=LO..HI,wave=LO..HI,rpscale=X,scale=LO..HI,thermal=LO..HI,thermal_sd=X"
     )
 
 
@@ -206,6 +264,10 @@ class CaseParams:
         profile_index: MarsGRAM profile flown (``gram:PATH``), else -1.
         noise_seed: seed of the case's measurement noise stream.
         density_scale: factor on the profile's density and pressure [-] (NaN for gram).
+        thermal_offset: relative mean-temperature offset [-] (NaN for gram).
+        thermal_sd: standard deviation of the thermal structure [-] (NaN for gram).
+        thermal_seed: seed of the thermal structure (-1 for gram).
+        component: mixture component flown (``mix:``), else -1.
     """
 
     case_index: int
@@ -216,6 +278,10 @@ class CaseParams:
     profile_index: int
     noise_seed: int
     density_scale: float = 1.0
+    thermal_offset: float = 0.0
+    thermal_sd: float = 0.0
+    thermal_seed: int = 0
+    component: int = -1
 
 
 def draw(spec: DispersionSpec, campaign_seed: int, case_index: int) -> CaseParams:
@@ -227,15 +293,34 @@ def draw(spec: DispersionSpec, campaign_seed: int, case_index: int) -> CaseParam
     u_dust, u_wave = rng.random(2)
     atmosphere_seed = int(rng.integers(SEED_RANGE[0], SEED_RANGE[1], endpoint=True))
     noise_seed = int(rng.integers(0, 2**63 - 1))
-    u_scale = float(rng.random())  # drawn last: the earlier variates do not depend on it
+    # each later variate is drawn after the earlier ones: adding one never changed those
+    u_scale = float(rng.random())
+    u_thermal = float(rng.random())
+    thermal_seed = int(rng.integers(0, 2**31 - 1))
+    if spec.kind == "mix":
+        k = len(spec.components)
+        comp = spec.components[case_index % k]
+        sub = _draw_values(comp, case_index, case_index // k, u_dust, u_wave, atmosphere_seed,
+                           noise_seed, u_scale, u_thermal, thermal_seed)
+        return dataclasses.replace(sub, component=int(case_index % k))
+    return _draw_values(spec, case_index, case_index, u_dust, u_wave, atmosphere_seed,
+                        noise_seed, u_scale, u_thermal, thermal_seed)
+
+
+def _draw_values(spec: DispersionSpec, case_index: int, profile: int, u_dust: float,
+                 u_wave: float, atmosphere_seed: int, noise_seed: int, u_scale: float,
+                 u_thermal: float, thermal_seed: int) -> CaseParams:
     if spec.kind == "gram":
-        return CaseParams(int(case_index), math.nan, math.nan, -1, math.nan, int(case_index),
-                          noise_seed, math.nan)
+        return CaseParams(int(case_index), math.nan, math.nan, -1, math.nan, int(profile),
+                          noise_seed, math.nan, math.nan, math.nan, -1)
     dust = spec.dust[0] + (spec.dust[1] - spec.dust[0]) * float(u_dust)
     wave = spec.wave_offset[0] + (spec.wave_offset[1] - spec.wave_offset[0]) * float(u_wave)
     lo, hi = np.log(spec.scale[0]), np.log(spec.scale[1])
+    t_lo, t_hi = spec.thermal
     return CaseParams(int(case_index), float(dust), float(wave), atmosphere_seed,
-                      float(spec.rpscale), -1, noise_seed, float(np.exp(lo + (hi - lo) * u_scale)))
+                      float(spec.rpscale), -1, noise_seed, float(np.exp(lo + (hi - lo) * u_scale)),
+                      float(t_lo + (t_hi - t_lo) * u_thermal), float(spec.thermal_sd),
+                      thermal_seed if spec.thermal_active else 0)
 
 
 def draw_many(spec: DispersionSpec, campaign_seed: int, case_indices: range | list[int]
@@ -283,6 +368,11 @@ def truth_source_hash(spec: DispersionSpec) -> str:
 def truth_table(params: CaseParams, spec: DispersionSpec, latitude: float, longitude: float
                 ) -> AtmosphereTable:
     """The case's truth atmosphere on ``TRUTH_GRID``. ``latitude``/``longitude`` in rad."""
+    if spec.kind == "mix":
+        if not 0 <= params.component < len(spec.components):
+            raise ConfigError(f"case {params.case_index} names mixture component "
+                              f"{params.component} of {len(spec.components)}")
+        spec = spec.components[params.component]
     if spec.kind == "gram":
         assert spec.gram_path is not None
         profiles = _gram_profiles(spec.gram_path)
@@ -301,12 +391,13 @@ def truth_table(params: CaseParams, spec: DispersionSpec, latitude: float, longi
         rpscale=params.rpscale,
         latitude=latitude,
         longitude=longitude,
+        thermal_offset=params.thermal_offset,
+        thermal_sd=params.thermal_sd,
+        thermal_seed=max(params.thermal_seed, 0),
     ).table()
     f = params.density_scale
     if f == 1.0 or not math.isfinite(f):
         return table
-    import dataclasses
-
     # density and pressure together (temperature and so P02/(rho V^2) unchanged)
     return dataclasses.replace(
         table, density=table.density * f, pressure=table.pressure * f,

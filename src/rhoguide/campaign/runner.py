@@ -195,7 +195,8 @@ class CampaignConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> CampaignConfig:
         """Rebuild a config from :meth:`to_dict` output (e.g. a stored ``config.json``)."""
-        d = {k: v for k, v in d.items() if k not in ("rhoguide_version", "truth_sha256")}
+        d = {k: v for k, v in d.items()
+             if k not in ("rhoguide_version", "truth_sha256", "truth_sha256_components")}
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
@@ -269,6 +270,10 @@ def params_dataset(params: Sequence[CaseParams]) -> xr.Dataset:
         "profile_index": ("case", np.array([p.profile_index for p in params], np.int64)),
         "noise_seed": ("case", np.array([p.noise_seed for p in params], dtype=np.int64)),
         "density_scale": ("case", np.array([p.density_scale for p in params], dtype=float)),
+        "thermal_offset": ("case", np.array([p.thermal_offset for p in params], dtype=float)),
+        "thermal_sd": ("case", np.array([p.thermal_sd for p in params], dtype=float)),
+        "thermal_seed": ("case", np.array([p.thermal_seed for p in params], dtype=np.int64)),
+        "component": ("case", np.array([p.component for p in params], dtype=np.int64)),
     }
     return xr.Dataset(data)
 
@@ -365,6 +370,8 @@ def nominal_truth(dispersions: str = "paper", mission: Any = None) -> Atmosphere
     from rhoguide.mission import Mission
 
     spec = parse_dispersions(dispersions)
+    if spec.kind == "mix":  # a mixture trims against its first component's nominal
+        spec = spec.components[0]
     if spec.kind == "gram":
         t = load_marsgram(spec.gram_path)[0]
         mean = t.mean_density if t.mean_density is not None else t.density
@@ -462,6 +469,18 @@ def run_campaign(
                 f"--cases {config.cases} exceeds the {n} profiles in {spec.gram_path}; "
                 "gram:PATH flies each profile once (profiles are not reused)"
             )
+    elif spec.kind == "mix":
+        k = len(spec.components)
+        for j, comp in enumerate(spec.components):
+            if comp.kind != "gram":
+                continue
+            resolved.setdefault("truth_sha256_components", {})[str(j)] = (
+                truth_source_hash(comp))
+            need, n = len(range(j, config.cases, k)), gram_profile_count(comp)
+            if need > n:
+                raise ConfigError(
+                    f"--cases {config.cases} needs {need} profiles of mixture component {j} "
+                    f"({comp.gram_path}), which holds {n} (profiles are not reused)")
     if chunk_fn is run_chunk:  # fail fast, in the driver, on a bad name or bad options
         from rhoguide.estimators import make_estimator
 

@@ -180,6 +180,26 @@ class LSTMEstimator(Estimator):
     def diagnostics(self) -> dict[str, np.ndarray]:
         return self.guard.diagnostics() if self.guard is not None else {}
 
+    def spread(self) -> np.ndarray | None:
+        """ln sigma (N, 39) of the network's ln-density error on ``TARGET_ALTITUDES_M`` from
+        its spread head (``rhoguide.learning.uncertainty``), or None for a model without one."""
+        ls = getattr(self.stepper, "log_sigma", None)
+        return None if ls is None else np.array(ls)
+
+    def band(self, level: float = 0.68) -> tuple[np.ndarray, np.ndarray] | None:
+        """(low, high) natural-log density (N, 39) on ``TARGET_ALTITUDES_M`` of the network's
+        calibrated ``level`` band (0.68 or 0.95), or None for a model without a spread head."""
+        ls = self.spread()
+        if ls is None:
+            return None
+        if level not in (0.68, 0.95):
+            raise ValueError(f"band level must be 0.68 or 0.95, got {level}")
+        from rhoguide.learning.uncertainty import band_log_density
+
+        q = self.stepper.q68 if level == 0.68 else self.stepper.q95
+        e = np.maximum(self.stepper.eta, 0.0)
+        return band_log_density(-(e * e) * _LN10, ls, q)
+
 
 def _register() -> None:
     """Register as ``make_estimator("lstm", checkpoint=..., backend=...)``."""

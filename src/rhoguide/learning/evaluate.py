@@ -32,6 +32,7 @@ class DensityEvaluation:
     n_cases: int
     irreducible_pct: np.ndarray | None = None  # (39,) ideal predictor at guidance start
     irreducible_step_pct: np.ndarray | None = None  # (T, 39) ideal predictor per step
+    band68_step_pct: np.ndarray | None = None  # (T, 39) mean 68 % band half-width (spread)
     figure: Path | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -200,13 +201,21 @@ def evaluate_density(
     at_gs = np.full((n, n_alt), np.nan)
     at_end = np.full((n, n_alt), np.nan)
     order = np.argsort(lengths, kind="stable")
+    spread = getattr(model, "spread_head", None) is not None
+    band_sum = np.zeros((t_max, n_alt)) if spread else None
+    q68 = model.spread_q68.cpu().numpy() if spread else None
     with torch.inference_mode():
         for b in range(0, n, batch_size):
             idx = order[b : b + batch_size]
             tb = int(lengths[idx].max())
-            eta = model(feats[idx, :tb]).cpu().numpy()  # (B, tb, 39) float64
-            err = np.abs(10.0 ** (-(eta**2)) / rho[idx, None, :] - 1.0) * 100.0
             valid = np.arange(tb)[None, :] < lengths[idx, None]
+            if band_sum is not None:
+                eta, ls, _ = model.predict_with_spread(feats[idx, :tb])
+                half = (np.exp(q68 * np.exp(ls)) - 1.0) * 100.0
+                band_sum[:tb] += np.where(valid[:, :, None], half, 0.0).sum(axis=0)
+            else:
+                eta = model(feats[idx, :tb]).cpu().numpy()  # (B, tb, 39) float64
+            err = np.abs(10.0 ** (-(eta**2)) / rho[idx, None, :] - 1.0) * 100.0
             err_sum[:tb] += np.where(valid[:, :, None], err, 0.0).sum(axis=0)
             count[:tb] += valid.sum(axis=0)
             rows = np.arange(idx.size)
@@ -216,6 +225,17 @@ def evaluate_density(
     with np.errstate(invalid="ignore", divide="ignore"):
         error_pct = err_sum / count[:, None]
     error_pct[count == 0] = np.nan
+    band68 = None
+    if band_sum is not None:
+        from rhoguide.learning.uncertainty import coverage, spread_samples
+
+        with np.errstate(invalid="ignore", divide="ignore"):
+            band68 = band_sum / count[:, None]
+        band68[count == 0] = np.nan
+        cov = coverage(model, spread_samples(model, ds, stride=1))
+        spread_extra = {"spread_coverage": cov["bands"]}
+    else:
+        spread_extra = {}
     has_gs = gs >= 0
     alt = feats[:, :, 0] - _r_mars()  # (n, T), NaN padded
     valid = np.arange(t_max)[None, :] < lengths[:, None]
@@ -282,9 +302,9 @@ def evaluate_density(
         at_guidance_start_pct=np.nanmean(at_gs[has_gs], axis=0) if has_gs.any()
         else np.full(n_alt, np.nan),
         at_end_pct=np.nanmean(at_end, axis=0), n_cases=n, irreducible_pct=bound,
-        irreducible_step_pct=irr_step,
+        irreducible_step_pct=irr_step, band68_step_pct=band68,
         extra={"median_guidance_start_step": int(np.median(gs[has_gs])) if has_gs.any() else -1,
-               **extra},
+               **extra, **spread_extra},
     )
     if out_dir is not None:
         out = Path(out_dir)
@@ -317,5 +337,5 @@ def plot_error(ev: DensityEvaluation, trajectories_alt_m: np.ndarray, path: Path
     return plot_density_error(
         ev.error_pct, ev.step_index, ev.altitude_m, path,
         trajectories_alt_m=trajectories_alt_m, guidance_start_step=gs_step,
-        slices=slices, irreducible_pct=ev.irreducible_step_pct,
+        slices=slices, irreducible_pct=ev.irreducible_step_pct, band_pct=ev.band68_step_pct,
     )

@@ -57,6 +57,13 @@ class NumpyLSTMStepper:
         self._f_std = model.feature_std.cpu().numpy().astype(np.float64)
         self._t_mean = model.target_mean.cpu().numpy().astype(np.float64)
         self._t_std = model.target_std.cpu().numpy().astype(np.float64)
+        head = model.spread_head
+        self.has_spread = head is not None
+        if head is not None:
+            self._w_sig = head.weight.detach().cpu().double().numpy().T.astype(dt)
+            self._b_sig = head.bias.detach().cpu().double().numpy().astype(dt)
+            self.q68 = model.spread_q68.cpu().numpy().astype(np.float64)
+            self.q95 = model.spread_q95.cpu().numpy().astype(np.float64)
         self.reset(0)
 
     def reset(self, n: int) -> None:
@@ -70,6 +77,18 @@ class NumpyLSTMStepper:
         if self.baseline is not None:
             self.baseline.reset(n)
             self.eta += log_density_to_eta(self.baseline.current())
+        #: ln sigma (N, M) of the ln-density error from the spread head (None without one);
+        #: before the first step, that of a zero hidden state
+        self.log_sigma: np.ndarray | None = None
+        if self.has_spread:
+            self.log_sigma = np.tile(self._spread(np.zeros((1, self.hidden), self.dtype)),
+                                     (n, 1))
+
+    def _spread(self, top: np.ndarray) -> np.ndarray:
+        from rhoguide.learning.uncertainty import LOG_SIGMA_MAX, LOG_SIGMA_MIN
+
+        ls = (top @ self._w_sig + self._b_sig).astype(np.float64)
+        return np.clip(ls, LOG_SIGMA_MIN, LOG_SIGMA_MAX)
 
     def _advance(self, x: np.ndarray, h: list[np.ndarray], c: list[np.ndarray]) -> np.ndarray:
         inp = x
@@ -87,6 +106,7 @@ class NumpyLSTMStepper:
             c[layer] = c_new
             h[layer] = h_new
             inp = h_new
+        self._top = inp
         y = inp @ self._w_out + self._b_out
         return y.astype(np.float64) * self._t_std + self._t_mean
 
@@ -101,6 +121,8 @@ class NumpyLSTMStepper:
             self.eta = self._advance(xn, self.h, self.c)
             if base is not None:
                 self.eta += log_density_to_eta(base)
+            if self.log_sigma is not None:
+                self.log_sigma = self._spread(self._top)
             self.steps += 1
             return self.eta
         rows = np.flatnonzero(active)
@@ -111,6 +133,8 @@ class NumpyLSTMStepper:
         self.eta[rows] = self._advance(xn[rows], h, c)
         if base is not None:
             self.eta[rows] += log_density_to_eta(base[rows])
+        if self.log_sigma is not None:
+            self.log_sigma[rows] = self._spread(self._top)
         for layer in range(len(h)):
             self.h[layer][rows] = h[layer]
             self.c[layer][rows] = c[layer]

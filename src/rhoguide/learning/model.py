@@ -44,6 +44,9 @@ class ModelConfig:
     #: "none": the network outputs the profile (the paper); "measured": it outputs a correction
     #: to the measured-density baseline (``rhoguide.learning.measured``)
     baseline: str = "none"
+    #: whether the model carries a spread head: the 1-sigma of its ln-density error at each
+    #: target altitude, from the same hidden state (``rhoguide.learning.uncertainty``)
+    spread: bool = False
 
     @property
     def n_inputs(self) -> int:
@@ -118,6 +121,7 @@ class DensityLSTM(nn.Module):
         n_outputs: int = 39,
         inputs: str = "measured",
         baseline: str = "none",
+        spread: bool = False,
     ) -> None:
         super().__init__()
         if inputs not in INPUTS:
@@ -129,7 +133,7 @@ class DensityLSTM(nn.Module):
                 f"baseline='measured' needs the {TARGET_ALTITUDES_M.size} target altitudes, "
                 f"got n_outputs={n_outputs}")
         self.config = ModelConfig(n_features, hidden, layers, dropout, n_outputs, inputs,
-                                  baseline)
+                                  baseline, bool(spread))
         n_in = self.config.n_inputs
         sizes = [n_in] + [hidden] * layers
         self.lstms = nn.ModuleList(
@@ -144,6 +148,28 @@ class DensityLSTM(nn.Module):
             self.register_buffer("reference", torch.zeros(REFERENCE_COUNT, dtype=f64))
         self.register_buffer("target_mean", torch.zeros(n_outputs, dtype=f64))
         self.register_buffer("target_std", torch.ones(n_outputs, dtype=f64))
+        self.spread_head: nn.Linear | None = None
+        if spread:
+            self.add_spread_head()
+
+    def add_spread_head(self) -> None:
+        """Give the model a spread head (zero weights: sigma = 1 in ln rho until fitted) and
+        its band multipliers ``spread_q68``/``spread_q95`` (the half-widths of the 68 % and
+        95 % bands in units of sigma; Gaussian values until calibrated)."""
+        m = self.config.n_outputs
+        dev = self.target_mean.device
+        self.spread_head = nn.Linear(self.config.hidden, m).to(dev)
+        with torch.no_grad():
+            self.spread_head.weight.zero_()
+            self.spread_head.bias.zero_()
+        self.register_buffer("spread_q68", torch.full((m,), 1.0, dtype=torch.float64,
+                                                      device=dev))
+        self.register_buffer("spread_q95", torch.full((m,), 1.959964, dtype=torch.float64,
+                                                      device=dev))
+        if not self.config.spread:
+            c = self.config
+            self.config = ModelConfig(c.n_features, c.hidden, c.layers, c.dropout, c.n_outputs,
+                                      c.inputs, c.baseline, True)
 
     # -- normaliser ---------------------------------------------------------------------------
     def set_normalisation(
@@ -220,13 +246,17 @@ class DensityLSTM(nn.Module):
         return y.to(torch.float64) * self.target_std + self.target_mean
 
     # -- forward --------------------------------------------------------------------------------
-    def normalised_forward(self, xn: torch.Tensor) -> torch.Tensor:
-        """Normalised features (B, T, n_features) float32 -> normalised eta (B, T, n_outputs)."""
+    def hidden_states(self, xn: torch.Tensor) -> torch.Tensor:
+        """Normalised features (B, T, n_features) -> the last layer's output (B, T, hidden)."""
         h = xn
         for lstm, drop in zip(self.lstms, self.drops, strict=True):
             h, _ = lstm(h)
             h = drop(h)
-        return self.head(h)
+        return h
+
+    def normalised_forward(self, xn: torch.Tensor) -> torch.Tensor:
+        """Normalised features (B, T, n_features) float32 -> normalised eta (B, T, n_outputs)."""
+        return self.head(self.hidden_states(xn))
 
     def forward(
         self, x_raw: torch.Tensor | np.ndarray, lengths: torch.Tensor | np.ndarray | None = None
@@ -254,6 +284,29 @@ class DensityLSTM(nn.Module):
         """``forward`` without autograd, as a float64 NumPy array (B, T, n_outputs)."""
         with torch.inference_mode():
             return self.forward(x_raw, lengths).cpu().numpy()
+
+    def predict_with_spread(
+        self, x_raw: torch.Tensor | np.ndarray, lengths: torch.Tensor | np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(eta, ln sigma, hidden) at every step, float64 NumPy arrays (B, T, n_outputs) and
+        (B, T, hidden): sigma is the spread head's 1-sigma of the ln-density error (raises
+        for a model without a spread head); NaN at padded steps with ``lengths``."""
+        if self.spread_head is None:
+            raise ValueError("this model has no spread head (fit one with "
+                             "rhoguide.learning.uncertainty.fit_spread)")
+        with torch.inference_mode():
+            hid = self.hidden_states(self.normalise_features(x_raw))
+            y = self.denormalise_targets(self.head(hid))
+            if self.config.baseline != "none":
+                xr_ = x_raw.detach().cpu().numpy() if isinstance(x_raw, torch.Tensor) else x_raw
+                y = y + torch.as_tensor(self.baseline_eta(np.asarray(xr_)),
+                                        dtype=torch.float64, device=y.device)
+            ls = self.spread_head(hid).to(torch.float64)
+            eta, log_sigma, h = y.cpu().numpy(), ls.cpu().numpy(), hid.double().cpu().numpy()
+        if lengths is not None:
+            pad = np.arange(eta.shape[1])[None, :] >= np.asarray(lengths)[:, None]
+            eta[pad], log_sigma[pad], h[pad] = np.nan, np.nan, np.nan
+        return eta, log_sigma, h
 
 
 # -- checkpoints --------------------------------------------------------------------------------

@@ -1,0 +1,252 @@
+"""Calibrated density uncertainty for the LSTM: a spread head and its band multipliers.
+
+The network predicts eta at the 39 target altitudes; the *spread head* predicts, from the same
+last-layer hidden state, the 1-sigma of the network's own ln-density error at each of them,
+ln sigma = W h + b (``DensityLSTM.spread_head``). It is fitted after training, with the
+network frozen, by the Gaussian negative log-likelihood of the errors
+
+    e = ln rho_hat - ln rho_true
+
+on flights the network did not train on (every ``stride``-th step from guidance start to the
+end of each flight). The errors of a network on atmospheres unlike its training set are
+heavy-tailed, so the nominal bands are not +-1 and +-1.96 sigma: per altitude band
+(``BANDS_KM``) the half-widths ``q68 sigma`` and ``q95 sigma`` use the empirical 68 % and 95 %
+quantiles of |e| / sigma on the calibration flights (split-conformal calibration;
+``calibrate_bands``). The density band at level p is then rho_hat exp(+-q_p sigma).
+
+Sources are weighted equally in both fits (each source's samples carry weight 1 / its count),
+so a large set does not dominate. :func:`coverage` reports the share of truths inside each
+band, per altitude band, on any data set; ``scripts/uncertainty_loso.py`` runs the
+leave-one-source-out protocol (fit on all sources but one, report coverage on the one left out).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from rhoguide.constants import R_MARS
+from rhoguide.learning.dataset import TARGET_ALTITUDES_M
+
+#: Altitude bands [km] of the target altitudes over which the band multipliers are calibrated
+#: and coverage is reported (the target grid spans 4..80 km).
+BANDS_KM: tuple[tuple[float, float], ...] = ((4.0, 20.0), (20.0, 40.0), (40.0, 60.0),
+                                             (60.0, 80.0))
+#: The nominal levels of the two bands.
+LEVELS: tuple[float, float] = (0.68, 0.95)
+#: Bounds on ln sigma (ln-density units): 0.25 % .. 7.4x, far outside anything fitted.
+LOG_SIGMA_MIN, LOG_SIGMA_MAX = -6.0, 2.0
+_LN10 = float(np.log(10.0))
+
+
+def band_index(altitudes_m: np.ndarray = TARGET_ALTITUDES_M) -> np.ndarray:
+    """Index into ``BANDS_KM`` of each target altitude (the top edge belongs to the top band)."""
+    hk = np.asarray(altitudes_m, dtype=float) / 1e3
+    idx = np.full(hk.shape, -1, dtype=np.int64)
+    for b, (lo, hi) in enumerate(BANDS_KM):
+        last = b == len(BANDS_KM) - 1
+        idx[(hk >= lo) & ((hk < hi) | (last & (hk <= hi)))] = b
+    return idx
+
+
+@dataclass
+class SpreadSamples:
+    """Network errors at sampled steps of a set of flights.
+
+    Attributes:
+        error: (n, M) e = ln rho_hat - ln rho_true at the target altitudes.
+        hidden: (n, H) the last LSTM layer's output at the same steps.
+        log_sigma: (n, M) the spread head's ln sigma there (NaN without a head).
+        ahead: (n, M) target altitude below the vehicle (a prediction, not a reconstruction).
+        weight: (n,) sample weight (1 / samples of the source, so each source weighs 1).
+        source: a name for reports.
+    """
+
+    error: np.ndarray
+    hidden: np.ndarray
+    log_sigma: np.ndarray
+    ahead: np.ndarray
+    weight: np.ndarray
+    source: str = ""
+
+    def __len__(self) -> int:
+        return int(self.error.shape[0])
+
+
+def spread_samples(model: Any, dataset: xr.Dataset, stride: int = 5, batch_size: int = 128,
+                   source: str = "") -> SpreadSamples:
+    """Fly the frozen network over ``dataset`` (from ``build_dataset``) and collect its errors
+    at every ``stride``-th step from each case's guidance start (step 0 when guidance never
+    started) to its last step."""
+    import torch
+
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    model.eval()
+    feats = np.asarray(dataset["features"].values, dtype=np.float64)
+    lengths = np.asarray(dataset["length"].values).astype(np.int64)
+    gs = np.maximum(np.asarray(dataset["guidance_start"].values).astype(np.int64), 0)
+    ln_rho = np.log(np.asarray(dataset["truth_density"].values, dtype=np.float64))
+    errs, hids, sigs, aheads = [], [], [], []
+    with torch.inference_mode():
+        for b in range(0, feats.shape[0], batch_size):
+            idx = np.arange(b, min(b + batch_size, feats.shape[0]))
+            tb = int(lengths[idx].max())
+            x = feats[idx, :tb]
+            hid_t = model.hidden_states(model.normalise_features(x))
+            eta = model.denormalise_targets(model.head(hid_t))
+            if model.config.baseline != "none":
+                eta = eta + torch.as_tensor(model.baseline_eta(x), dtype=torch.float64)
+            eta_np = eta.cpu().numpy()
+            hid = hid_t.double().cpu().numpy()
+            ls = (model.spread_head(hid_t).double().cpu().numpy()
+                  if model.spread_head is not None else None)
+            for k, i in enumerate(idx):
+                steps = np.arange(min(gs[i], lengths[i] - 1), lengths[i], stride)
+                e = np.maximum(eta_np[k, steps], 0.0)
+                errs.append(-(e * e) * _LN10 - ln_rho[i][None, :])
+                hids.append(hid[k, steps])
+                sigs.append(ls[k, steps] if ls is not None
+                            else np.full((steps.size, ln_rho.shape[1]), np.nan))
+                h_veh = feats[i, steps, 0] - R_MARS
+                aheads.append(TARGET_ALTITUDES_M[None, :] < h_veh[:, None])
+    error = np.concatenate(errs)
+    n = error.shape[0]
+    return SpreadSamples(error, np.concatenate(hids), np.concatenate(sigs),
+                         np.concatenate(aheads), np.full(n, 1.0 / max(n, 1)), source)
+
+
+def _pool(samples: Sequence[SpreadSamples]) -> SpreadSamples:
+    if not samples:
+        raise ValueError("no samples to pool")
+    return SpreadSamples(
+        np.concatenate([s.error for s in samples]), np.concatenate([s.hidden for s in samples]),
+        np.concatenate([s.log_sigma for s in samples]),
+        np.concatenate([s.ahead for s in samples]),
+        np.concatenate([s.weight for s in samples]), "+".join(s.source for s in samples))
+
+
+def fit_spread(model: Any, samples: Sequence[SpreadSamples], l2: float = 1e-3,
+               iterations: int = 200) -> dict[str, float]:
+    """Fit the spread head (added if missing) by weighted Gaussian NLL of the errors, the
+    network frozen; L2 penalty ``l2`` on the weights (not the bias). Refreshes the samples'
+    ``log_sigma``. Returns the final mean NLL and the mean fitted sigma."""
+    import torch
+
+    if model.spread_head is None:
+        model.add_spread_head()
+    pool = _pool(samples)
+    dev = model.target_mean.device
+    h = torch.as_tensor(pool.hidden, dtype=torch.float64, device=dev)
+    e2 = torch.as_tensor(pool.error**2, dtype=torch.float64, device=dev)
+    w = torch.as_tensor(pool.weight / pool.weight.sum(), dtype=torch.float64, device=dev)
+    m = e2.shape[1]
+    # start from the per-altitude log RMS error: the head then only learns the variation
+    rms = np.sqrt(np.average(pool.error**2, axis=0, weights=pool.weight))
+    weight = torch.zeros((m, h.shape[1]), dtype=torch.float64, device=dev, requires_grad=True)
+    bias = torch.as_tensor(np.log(np.maximum(rms, 1e-3)), dtype=torch.float64,
+                           device=dev).clone().requires_grad_(True)
+    opt = torch.optim.LBFGS([weight, bias], lr=1.0, max_iter=iterations,
+                            line_search_fn="strong_wolfe")
+
+    def nll() -> torch.Tensor:
+        ls = (h @ weight.T + bias).clamp(LOG_SIGMA_MIN, LOG_SIGMA_MAX)
+        per = ls + 0.5 * e2 * torch.exp(-2.0 * ls)
+        return (per.mean(dim=1) * w).sum() + l2 * (weight**2).sum()
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        loss = nll()
+        loss.backward()
+        return loss
+
+    with torch.enable_grad():
+        opt.step(closure)
+    with torch.no_grad():
+        head = model.spread_head
+        head.weight.copy_(weight.detach().to(head.weight.dtype))
+        head.bias.copy_(bias.detach().to(head.bias.dtype))
+        final = float(nll())
+    for s in samples:
+        s.log_sigma = _log_sigma(model, s.hidden)
+    sig = np.exp(_pool(samples).log_sigma)
+    return {"nll": final, "mean_sigma": float(np.mean(sig))}
+
+
+def _log_sigma(model: Any, hidden: np.ndarray) -> np.ndarray:
+    w = model.spread_head.weight.detach().double().cpu().numpy()
+    b = model.spread_head.bias.detach().double().cpu().numpy()
+    return np.clip(hidden @ w.T + b, LOG_SIGMA_MIN, LOG_SIGMA_MAX)
+
+
+def _weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    cw /= cw[-1]
+    return float(x[order][min(int(np.searchsorted(cw, q)), x.size - 1)])
+
+
+def calibrate_bands(model: Any, samples: Sequence[SpreadSamples]) -> dict[str, list[float]]:
+    """Set ``spread_q68``/``spread_q95`` per altitude band: the weighted 68 % and 95 %
+    quantiles of |e| / sigma over the samples' target altitudes in the band."""
+    import torch
+
+    pool = _pool(samples)
+    if np.isnan(pool.log_sigma).any():
+        raise ValueError("samples lack log_sigma: fit the spread head first (fit_spread)")
+    z = np.abs(pool.error) / np.exp(pool.log_sigma)
+    bands = band_index()
+    q68 = np.ones(TARGET_ALTITUDES_M.size)
+    q95 = np.full(TARGET_ALTITUDES_M.size, 1.959964)
+    per_band = {"q68": [], "q95": []}
+    for b in range(len(BANDS_KM)):
+        cols = bands == b
+        zb = z[:, cols].ravel()
+        wb = np.repeat(pool.weight, int(cols.sum()))
+        q68[cols] = _weighted_quantile(zb, wb, LEVELS[0])
+        q95[cols] = _weighted_quantile(zb, wb, LEVELS[1])
+        per_band["q68"].append(float(q68[cols][0]))
+        per_band["q95"].append(float(q95[cols][0]))
+    with torch.no_grad():
+        model.spread_q68.copy_(torch.as_tensor(q68, dtype=torch.float64))
+        model.spread_q95.copy_(torch.as_tensor(q95, dtype=torch.float64))
+    return per_band
+
+
+def coverage(model: Any, samples: SpreadSamples) -> dict[str, Any]:
+    """Share of truths inside the model's 68 % and 95 % bands per altitude band, over all
+    sampled target altitudes and over those ahead of (below) the vehicle only."""
+    if model.spread_head is None:
+        raise ValueError("this model has no spread head")
+    ls = _log_sigma(model, samples.hidden)
+    sig = np.exp(ls)
+    q68 = model.spread_q68.cpu().numpy()
+    q95 = model.spread_q95.cpu().numpy()
+    in68 = np.abs(samples.error) <= q68[None, :] * sig
+    in95 = np.abs(samples.error) <= q95[None, :] * sig
+    bands = band_index()
+    out: dict[str, Any] = {"source": samples.source, "samples": len(samples), "bands": []}
+    for b, (lo, hi) in enumerate(BANDS_KM):
+        cols = bands == b
+        row: dict[str, Any] = {"band_km": [lo, hi]}
+        for name, sel in (("all", np.ones_like(samples.ahead[:, cols])),
+                          ("ahead", samples.ahead[:, cols])):
+            k = int(sel.sum())
+            row[f"cover68_{name}"] = float(in68[:, cols][sel].mean()) if k else None
+            row[f"cover95_{name}"] = float(in95[:, cols][sel].mean()) if k else None
+            row[f"n_{name}"] = k
+        row["median_halfwidth68_pct"] = float(
+            np.median((np.exp(q68[cols][None, :] * sig[:, cols]) - 1.0) * 100.0))
+        out["bands"].append(row)
+    return out
+
+
+def band_log_density(log_density: np.ndarray, log_sigma: np.ndarray, q: np.ndarray,
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) ln rho of a band: ln rho_hat -+ q sigma (same shapes)."""
+    half = np.asarray(q) * np.exp(np.asarray(log_sigma))
+    return log_density - half, log_density + half

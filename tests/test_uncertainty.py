@@ -1,0 +1,132 @@
+"""The LSTM's calibrated density bands (rhoguide.learning.uncertainty)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rhoguide.learning.dataset import TARGET_ALTITUDES_M
+from rhoguide.learning.model import DensityLSTM, load_checkpoint, save_checkpoint
+from rhoguide.learning.uncertainty import (
+    BANDS_KM,
+    SpreadSamples,
+    band_index,
+    calibrate_bands,
+    coverage,
+    fit_spread,
+)
+
+M = TARGET_ALTITUDES_M.size
+
+
+def _samples(n: int, hidden: int, seed: int, hetero: bool) -> tuple[SpreadSamples, np.ndarray]:
+    """Errors with a known sigma: 0.1, or 0.05 / 0.2 by the sign of hidden coordinate 0."""
+    rng = np.random.default_rng(seed)
+    h = rng.uniform(-1.0, 1.0, (n, hidden))
+    sigma = np.full((n, M), 0.1)
+    if hetero:
+        sigma = np.where(h[:, :1] > 0, 0.2, 0.05) * np.ones((1, M))
+    e = rng.normal(0.0, 1.0, (n, M)) * sigma
+    s = SpreadSamples(e, h, np.full((n, M), np.nan), np.ones((n, M), bool),
+                      np.full(n, 1.0 / n), "synthetic")
+    return s, sigma
+
+
+def test_band_index_covers_every_target_altitude_once() -> None:
+    idx = band_index()
+    assert idx.min() == 0 and idx.max() == len(BANDS_KM) - 1
+    assert (idx >= 0).all()  # 4..80 km all inside the bands (80 km in the top one)
+
+
+def test_gaussian_errors_give_gaussian_multipliers_and_nominal_coverage() -> None:
+    model = DensityLSTM(hidden=4, layers=1)
+    s, _ = _samples(4000, 4, 0, hetero=False)
+    fit = fit_spread(model, [s])
+    # sigma of 4000 x 39 Gaussian draws: relative sampling error ~ 1/sqrt(2 * 156000) = 0.2 %;
+    # 2 % allows for the L2-penalised head's small spread around the constant
+    assert fit["mean_sigma"] == pytest.approx(0.1, rel=0.02)
+    q = calibrate_bands(model, [s])
+    # quantiles of |N(0, 1)|: 0.994 (68 %) and 1.960 (95 %); with ~40000 draws per band their
+    # sampling error is below 1 %, 3 % leaves room for the fitted sigma's own error
+    for q68, q95 in zip(q["q68"], q["q95"], strict=True):
+        assert q68 == pytest.approx(0.994, rel=0.03)
+        assert q95 == pytest.approx(1.960, rel=0.03)
+    cov = coverage(model, s)
+    for band in cov["bands"]:  # on the calibration data itself the quantile is exact to 1/n
+        assert band["cover68_all"] == pytest.approx(0.68, abs=0.005)
+        assert band["cover95_all"] == pytest.approx(0.95, abs=0.005)
+
+
+def test_head_learns_heteroscedastic_spread_and_holds_out_of_sample() -> None:
+    model = DensityLSTM(hidden=4, layers=1)
+    train, _ = _samples(4000, 4, 1, hetero=True)
+    fit_spread(model, [train])
+    calibrate_bands(model, [train])
+    test, sigma = _samples(3000, 4, 2, hetero=True)
+    cov = coverage(model, test)
+    for band in cov["bands"]:
+        # fresh draws: binomial sampling error of a share over ~30000 correlated cells ~0.5 pt;
+        # the nominal +-5 points of the acceptance criterion
+        assert band["cover68_all"] == pytest.approx(0.68, abs=0.05)
+        assert band["cover95_all"] == pytest.approx(0.95, abs=0.05)
+    from rhoguide.learning.uncertainty import _log_sigma
+
+    fitted = np.exp(_log_sigma(model, test.hidden))[:, 0]
+    big = test.hidden[:, 0] > 0.3  # away from the step at 0, which a linear head smooths
+    small = test.hidden[:, 0] < -0.3
+    assert np.median(fitted[big]) > 2.0 * np.median(fitted[small])  # true ratio 4
+
+
+def test_no_head_is_refused_with_a_clear_message() -> None:
+    model = DensityLSTM(hidden=4, layers=1)
+    s, _ = _samples(10, 4, 3, hetero=False)
+    with pytest.raises(ValueError, match="spread head"):
+        coverage(model, s)
+    with pytest.raises(ValueError, match="spread head"):
+        model.predict_with_spread(np.zeros((1, 3, 10)))
+
+
+def test_streaming_spread_equals_full_sequence_and_survives_a_checkpoint(tmp_path) -> None:
+    from rhoguide.learning.inference import NumpyLSTMStepper
+
+    torch.manual_seed(0)
+    model = DensityLSTM(hidden=8, layers=2)
+    model.add_spread_head()
+    with torch.no_grad():
+        model.spread_head.weight.normal_(0.0, 0.3)
+        model.spread_head.bias.fill_(-2.0)
+        model.spread_q68.fill_(1.3)
+    path = save_checkpoint(tmp_path / "m.pt", model)
+    loaded, _ = load_checkpoint(path)
+    assert loaded.config.spread and loaded.spread_head is not None
+    assert float(loaded.spread_q68[0]) == 1.3
+    x = np.random.default_rng(4).normal(0.0, 1.0, (3, 12, 10))
+    eta, ls, _ = loaded.predict_with_spread(x)
+    st = NumpyLSTMStepper(loaded, dtype=np.float64)
+    st.reset(3)
+    for t in range(12):
+        st.step(x[:, t])
+        # float64 stepper against torch's float32 forward: float32 rounding, ~1e-6
+        np.testing.assert_allclose(st.log_sigma, ls[:, t], atol=2e-5)
+        np.testing.assert_allclose(st.eta, eta[:, t], atol=2e-5)
+
+
+def test_estimator_band_brackets_the_estimate() -> None:
+    from rhoguide.learning.estimator import LSTMEstimator
+
+    torch.manual_seed(1)
+    model = DensityLSTM(hidden=8, layers=1)
+    assert LSTMEstimator(model=model, guard=False).band() is None
+    model.add_spread_head()
+    est = LSTMEstimator(model=model, guard=False)
+    est.reset(2)
+    est.update(np.random.default_rng(5).normal(0.0, 1.0, (2, 10)), np.ones(2, bool))
+    lo68, hi68 = est.band(0.68)
+    lo95, hi95 = est.band(0.95)
+    e = np.maximum(est.eta, 0.0)
+    ln_rho = -(e * e) * np.log(10.0)
+    assert (lo95 < lo68).all() and (lo68 < ln_rho).all() and (ln_rho < hi68).all()
+    assert (hi68 < hi95).all()
+    with pytest.raises(ValueError, match="0.68 or 0.95"):
+        est.band(0.5)
