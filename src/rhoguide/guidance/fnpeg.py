@@ -51,8 +51,9 @@ class GuidanceConfig:
         sigma_final: bank magnitude at the final energy (paper: 70 deg).
         stop_rule: "miss" stops when |z| <= tolerance with z the predicted range-to-go in
             radians of central angle (default 1e-6 rad = 3.4 m); "paper" uses the paper's
-            |z dz/dsigma0| <= tolerance with z and sigma0 in radians (the paper's 1e-6 accepts
-            a 1.2 km predicted miss at guidance start: DESIGN s.1).
+            |z dz/dsigma0| <= tolerance in the paper's units, z and sigma0 in degrees
+            (``kernel_tolerance``: 180/pi = 57x tighter in z than the same product in
+            radians, which accepted a 1.2 km predicted miss at guidance start: DESIGN s.1).
         tolerance: see ``stop_rule``.
         max_iterations: corrector iterations per call.
         energy_step: largest predictor step in FNPEG energy (DESIGN s.4: 0.005 -> ~120 steps,
@@ -127,6 +128,14 @@ class GuidanceConfig:
     predictive_reversal_cutoff: float = 0.0
     predictive_freeze_fraction: float = 0.02
     predictive_sigma_final: float = 90.0 * DEG
+
+    @property
+    def kernel_tolerance(self) -> float:
+        """``tolerance`` in the corrector's units (z and sigma0 in radians). For the paper's
+        rule the product |z dz/dsigma0| in degrees is (180/pi) times the product in radians
+        (dz/dsigma0 is a ratio of two angles: the same in both units), so its tolerance is
+        ``tolerance * pi / 180`` in radians."""
+        return self.tolerance if self.stop_rule == "miss" else self.tolerance * DEG
 
     def __post_init__(self) -> None:
         check_range("guidance.sigma_final", self.sigma_final / DEG, 0.0, 180.0, "deg")
@@ -260,7 +269,8 @@ class FNPEG:
             solve_batch_planned(
                 sidx.astype(np.int64), self.sigma0, self.sign, erev, y0, s_togo, e, self._ef,
                 c.active_sigma_final, *kd_args, 1 if c.rotation else 0,
-                0 if c.stop_rule == "miss" else 1, c.tolerance, c.max_iterations, c.fd_step,
+                0 if c.stop_rule == "miss" else 1, c.kernel_tolerance, c.max_iterations,
+                c.fd_step,
                 out_sig, out_z, npred, flag,
             )
             bad = flag[sidx] == 3
