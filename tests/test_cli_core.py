@@ -15,13 +15,15 @@ from rhoguide.cli import app
 runner = CliRunner()
 
 #: Keys the summary promises (README / CLI help); more may be present.
-SUMMARY_KEYS = {"miss_km", "downrange_km", "crossrange_km", "final_altitude_km",
-                "final_speed_mps", "peak_load_g", "guidance_calls", "reversals", "status"}
+SUMMARY_KEYS = {"miss_km", "range_to_go_km", "crossrange_km", "final_altitude_km",
+                "final_speed_mps", "peak_load_g", "guidance_calls", "reversals", "status",
+                "peak_heat_rate_w_cm2", "heat_load_j_cm2", "peak_dynamic_pressure_pa",
+                "final_mach"}
 
 
-def invoke_json(*args: str) -> dict:
+def invoke_json(*args: str, codes: tuple[int, ...] = (0,)) -> dict:
     res = runner.invoke(app, list(args))
-    assert res.exit_code == 0, (res.stdout, res.stderr, res.exception)
+    assert res.exit_code in codes, (res.stdout, res.stderr, res.exception)
     lines = [ln for ln in res.stdout.splitlines() if ln.strip()]
     assert len(lines) == 1, res.stdout  # --json prints exactly one JSON document, one line
     return json.loads(lines[0])
@@ -41,7 +43,7 @@ def test_fly_oracle_json() -> None:
     # miss is the length of (downrange, crossrange) to ~1e-6 (flat vs spherical triangle
     # over < 1 km: relative difference ~ (0.5 km / 3396 km)^2)
     assert out["miss_km"] == pytest.approx(
-        (out["downrange_km"] ** 2 + out["crossrange_km"] ** 2) ** 0.5, rel=1e-6, abs=1e-9)
+        (out["range_to_go_km"] ** 2 + out["crossrange_km"] ** 2) ** 0.5, rel=1e-6, abs=1e-9)
     assert out["gamma0_deg"] == pytest.approx(-15.65)  # the mission default
 
 
@@ -79,10 +81,11 @@ def test_fly_real_marsgram_profile(marsgram_dir: Path) -> None:
     """Profile 3 of the real 60 N MarsGRAM file with the default (exponential) estimator and
     with the oracle. Measured: oracle 0.164 km; bound 1 km (DESIGN s.4: a feasible preset)."""
     path = marsgram_dir / "LAT60N.txt.gz"
-    out = invoke_json("fly", "--atmosphere", f"gram:{path}", "--seed", "3", "--json")
+    out = invoke_json("fly", "--atmosphere", f"gram:{path}", "--seed", "3", "--json",
+                      codes=(0, 3))  # 3: did not land (fly --help)
     assert SUMMARY_KEYS <= out.keys()
     assert out["atmosphere"] == "gram" and out["profile"] == 3
-    assert out["status"] in {"landed", "crashed", "skip-out", "timeout"}
+    assert out["status"] in {"landed", "crashed", "skip_out", "timeout"}
     oracle = invoke_json("fly", "--atmosphere", f"gram:{path}", "--seed", "3",
                          "--estimator", "oracle", "--json")
     assert oracle["status"] == "landed" and oracle["miss_km"] < 1.0

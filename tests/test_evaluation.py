@@ -217,7 +217,9 @@ def test_to_dict_keys_and_round_trip(hand_case: xr.Dataset) -> None:
         "p01_landed_km",
         "p99_landed_km",
         "within_2km_landed",
+        "peak_load_g",  # the EDL statistics of the per-case variables present
     }
+    assert set(d["peak_load_g"]) == {"mean", "std", "p01", "p99", "min", "max"}
     json.dumps(d, allow_nan=False)
     assert d["mean_km"] == "inf" and d["std_km"] is None
     assert json.loads(json.dumps(d)) == d

@@ -29,6 +29,11 @@ ACTIVATION_LOAD: float = 0.15 * G_EARTH
 R_GAS_MARS: float = 188.9
 #: Ratio of specific heats used for the normal-shock relation (paper, eq. for P02).
 GAMMA_MARS: float = 1.28
+#: Sutton-Graves convective stagnation-point heating constant for the Martian (CO2/N2)
+#: atmosphere [kg^0.5/m], in q = k sqrt(rho / r_n) V^3 [W/m^2]: 1.9027e-4 (Sutton & Graves,
+#: "A General Stagnation-Point Convective-Heating Equation for Arbitrary Gas Mixtures",
+#: NASA TR R-376, 1971; the Mars value as tabulated for 97 % CO2 / 3 % N2; Earth: 1.7415e-4).
+SUTTON_GRAVES_K_MARS: float = 1.9027e-4
 
 #: Length scale of FNPEG's non-dimensionalisation [m] (Lu 2014).
 LENGTH_SCALE: float = R_MARS

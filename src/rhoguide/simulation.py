@@ -44,7 +44,10 @@ class Status(IntEnum):
 
     @classmethod
     def names(cls) -> dict[int, str]:
-        return {int(s): s.name.lower().replace("_", "-") for s in cls}
+        """Code -> name, the one spelling used in JSON, files and figures: the member name in
+        lower case (``landed``, ``skip_out``, ``crashed``, ``timeout``, ``guidance_failure``,
+        ``numerical_failure``), as in the CF ``flag_meanings`` of ``cases.nc``."""
+        return {int(s): s.name.lower() for s in cls}
 
 
 @dataclass(frozen=True)
@@ -75,7 +78,13 @@ class SimulationSettings:
 
 @dataclass
 class SimulationResult:
-    """Per-case outcomes (SI). range_to_go > 0: undershoot; crossrange > 0: right of track."""
+    """Per-case outcomes (SI). range_to_go > 0: undershoot (short of the target);
+    crossrange > 0: right of the entry-to-target great circle.
+
+    EDL quantities: ``peak_heat_rate`` [W/m^2] and ``heat_load`` [J/m^2] (convective
+    stagnation point, Sutton-Graves with ``constants.SUTTON_GRAVES_K_MARS`` and
+    ``Vehicle.nose_radius``), ``peak_dynamic_pressure`` [Pa] (all sampled at every RK4 step),
+    ``final_mach`` and ``final_dynamic_pressure`` [Pa] at termination."""
 
     status: np.ndarray
     final_state: np.ndarray
@@ -90,6 +99,11 @@ class SimulationResult:
     time_of_flight: np.ndarray
     first_sigma0: np.ndarray
     predictions: np.ndarray
+    peak_heat_rate: np.ndarray | None = None
+    heat_load: np.ndarray | None = None
+    peak_dynamic_pressure: np.ndarray | None = None
+    final_mach: np.ndarray | None = None
+    final_dynamic_pressure: np.ndarray | None = None
     # recorded at 1 Hz when record=True (NaN beyond each case's length)
     time: np.ndarray | None = None
     features: np.ndarray | None = None
@@ -98,6 +112,8 @@ class SimulationResult:
     bank: np.ndarray | None = None
     density_truth: np.ndarray | None = None
     density_onboard: np.ndarray | None = None
+    heat_load_history: np.ndarray | None = None
+    mach: np.ndarray | None = None
     length: np.ndarray | None = None
     guidance_start: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
@@ -172,6 +188,7 @@ def simulate(
     x = np.tile(mission.entry_cartesian(), (n, 1))
     status = np.full(n, eom.RUNNING, dtype=np.int64)
     peak = np.zeros(n)
+    heating = eom.HeatingRecord.zeros(n, vehicle.nose_radius)
     t_final = np.zeros(n)
     guiding = np.zeros(n, dtype=bool)
     guidance_start = np.full(n, -1, dtype=np.int64)
@@ -185,7 +202,7 @@ def simulate(
         for key, width in (("features", N_FEATURES), ("features_measured", N_FEATURES),
                            ("nav", 6)):
             rec[key] = np.full((n, steps, width), np.nan)
-        for key in ("bank", "density_truth", "density_onboard"):
+        for key in ("bank", "density_truth", "density_onboard", "heat_load_history", "mach"):
             rec[key] = np.full((n, steps), np.nan)
 
     t = 0.0
@@ -218,8 +235,10 @@ def simulate(
             rec["features_measured"][ridx, k] = seen[ridx]
             rec["nav"][ridx, k] = meas[ridx, :6]
             rec["bank"][ridx, k] = fnpeg.bank[ridx]
+            rec["heat_load_history"][ridx, k] = heating.heat_load[ridx]
             h = meas[ridx, 0] - R_MARS
             rec["density_truth"][ridx, k] = np.exp(_row_interp(logrho[ridx], h0, dh, h))
+            rec["mach"][ridx, k] = meas[ridx, 3] / _row_interp(sound[ridx], h0, dh, h)
             if calls.any():
                 cidx = np.flatnonzero(calls)
                 g = od.grid
@@ -228,12 +247,14 @@ def simulate(
         length[ridx] = k + 1
         propagate(x, fnpeg.bank, status, logrho, h0, dh, vehicle.ballistic_coefficient,
                   vehicle.lift_to_drag, settings.dt, nsub, ef, settings.floor, settings.ceiling,
-                  peak, t, t_final, settings.max_time)
+                  peak, t, t_final, settings.max_time, heating)
         t += settings.guidance_period
 
     status[status == eom.RUNNING] = eom.TIMEOUT
     sph = cartesian_to_spherical(x)
     rtg, xr, miss = target_plane(mission, sph[:, 1], sph[:, 2])
+    h_final = sph[:, 0] - R_MARS
+    rho_final = np.exp(_row_interp(logrho, h0, dh, h_final))
     result = SimulationResult(
         status=status.astype(np.int8),
         final_state=x,
@@ -248,6 +269,11 @@ def simulate(
         time_of_flight=t_final,
         first_sigma0=fnpeg.first_sigma0.copy(),
         predictions=fnpeg.predictions.copy(),
+        peak_heat_rate=heating.peak_heat_rate,
+        heat_load=heating.heat_load,
+        peak_dynamic_pressure=heating.peak_dynamic_pressure,
+        final_mach=sph[:, 3] / _row_interp(sound, h0, dh, h_final),
+        final_dynamic_pressure=0.5 * rho_final * sph[:, 3] ** 2,
     )
     diagnostics = estimator.diagnostics()
     if diagnostics:
@@ -262,15 +288,24 @@ def simulate(
     return result
 
 
-def trajectory_dataset(result: SimulationResult, mission: Mission, case: int = 0):
-    """The recorded 1 Hz trajectory of one case as a self-describing xarray Dataset."""
+def trajectory_dataset(result: SimulationResult, mission: Mission, case: int = 0,
+                       vehicle: Vehicle | None = None):
+    """The recorded 1 Hz trajectory of one case as a self-describing xarray Dataset (SI, units
+    in UDUNITS form in each variable's ``units`` attribute), with the EDL quantities: dynamic
+    pressure, Mach number, Sutton-Graves stagnation-point heat rate (nose radius of
+    ``vehicle``, default ``Vehicle()``) and the heat load accumulated so far."""
     import xarray as xr
+
+    from rhoguide.dynamics.eom import stagnation_heat_rate
 
     if result.nav is None or result.length is None or result.time is None:
         raise ValueError("trajectory_dataset needs a result simulated with record=True")
+    vehicle = vehicle or Vehicle()
     n = int(result.length[case])
     nav = result.nav[case, :n]
     t = result.time[:n]
+    rho = result.density_truth[case, :n]
+    speed = nav[:, 3]
 
     def var(values: np.ndarray, units: str, long_name: str) -> xr.DataArray:
         return xr.DataArray(values, dims=("time",), attrs={"units": units, "long_name": long_name})
@@ -280,24 +315,32 @@ def trajectory_dataset(result: SimulationResult, mission: Mission, case: int = 0
             "altitude_m": var(nav[:, 0] - R_MARS, "m", "altitude above the reference sphere"),
             "longitude_rad": var(nav[:, 1], "rad", "longitude"),
             "latitude_rad": var(nav[:, 2], "rad", "latitude"),
-            "speed_mps": var(nav[:, 3], "m/s", "Mars-relative speed"),
+            "speed_mps": var(speed, "m s-1", "Mars-relative speed"),
             "flight_path_angle_rad": var(nav[:, 4], "rad", "flight-path angle"),
             "heading_rad": var(nav[:, 5], "rad", "heading, clockwise from north"),
             "bank_rad": var(result.bank[case, :n], "rad", "bank angle command"),
-            "density_truth": var(result.density_truth[case, :n], "kg/m^3", "truth density"),
-            "density_onboard": var(result.density_onboard[case, :n], "kg/m^3",
+            "density_truth": var(rho, "kg m-3", "truth density"),
+            "density_onboard": var(result.density_onboard[case, :n], "kg m-3",
                                    "onboard model density at the vehicle (guidance calls)"),
+            "dynamic_pressure_pa": var(0.5 * rho * speed**2, "Pa", "dynamic pressure"),
+            "mach": var(result.mach[case, :n], "1", "Mach number"),
+            "heat_rate_w_m2": var(stagnation_heat_rate(rho, speed, vehicle.nose_radius),
+                                  "W m-2", "convective stagnation-point heat rate "
+                                  "(Sutton-Graves, Mars)"),
+            "heat_load_j_m2": var(result.heat_load_history[case, :n], "J m-2",
+                                  "stagnation-point heat load accumulated since entry"),
             "sensed_acceleration": xr.DataArray(
                 result.features[case, :n, 6:9], dims=("time", "axis"),
-                attrs={"units": "m/s^2", "long_name": "sensed aerodynamic acceleration, "
+                attrs={"units": "m s-2", "long_name": "sensed aerodynamic acceleration, "
                        "Mars-fixed axes"}),
-            "log10_p02": var(result.features[case, :n, 9], "log10(Pa)",
-                             "post-shock stagnation pressure"),
+            "log10_p02": var(result.features[case, :n, 9], "lg(re 1 Pa)",
+                             "post-shock stagnation pressure, log10 of Pa"),
         },
         coords={"time": ("time", t, {"units": "s"}), "axis": ["x", "y", "z"]},
         attrs={
             "target_longitude_rad": mission.target_longitude,
             "target_latitude_rad": mission.target_latitude,
+            "nose_radius_m": float(vehicle.nose_radius),
             "status": Status.names()[int(result.status[case])],
             "guidance_start_s": float(result.guidance_start[case]),
         },

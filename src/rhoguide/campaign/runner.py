@@ -15,6 +15,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -220,6 +221,9 @@ class ChunkTask:
     chunk: int
     start: int
     stop: int
+    #: the estimator's factory pickled by value when it was registered at run time (a user's
+    #: class), so that a worker process builds it without importing the caller's script.
+    estimator_factory: bytes | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_cases(self) -> int:
@@ -260,7 +264,8 @@ class CampaignResult:
 
 
 def params_dataset(params: Sequence[CaseParams]) -> xr.Dataset:
-    """The drawn dispersion parameters of some cases, dim ``case``."""
+    """The drawn dispersion parameters of some cases, dim ``case`` (coordinate: the case
+    indices)."""
     data = {
         "case_index": ("case", np.array([p.case_index for p in params], dtype=np.int64)),
         "dust": ("case", np.array([p.dust for p in params], dtype=float)),
@@ -275,16 +280,37 @@ def params_dataset(params: Sequence[CaseParams]) -> xr.Dataset:
         "thermal_seed": ("case", np.array([p.thermal_seed for p in params], dtype=np.int64)),
         "component": ("case", np.array([p.component for p in params], dtype=np.int64)),
     }
-    return xr.Dataset(data)
+    ds = xr.Dataset(data, coords={"case": ("case", data["case_index"][1])})
+    ds["case"].attrs.update(long_name="case index within the campaign", units="1")
+    for name, (units, desc) in _PARAM_ATTRS.items():
+        ds[name].attrs.update(units=units, long_name=desc)
+    return ds
+
+
+_PARAM_ATTRS = {
+    "case_index": ("1", "case index within the campaign"),
+    "dust": ("1", "dust optical depth drawn"),
+    "wave_offset": ("1", "wave offset drawn"),
+    "atmosphere_seed": ("1", "seed of the truth perturbation"),
+    "rpscale": ("1", "perturbation scale drawn"),
+    "profile_index": ("1", "MarsGRAM profile flown (-1: none)"),
+    "noise_seed": ("1", "seed of the measurement-noise stream"),
+    "density_scale": ("1", "factor on the built-in model's density and pressure"),
+    "thermal_offset": ("1", "relative mean-temperature offset drawn"),
+    "thermal_sd": ("1", "standard deviation of the thermal structure"),
+    "thermal_seed": ("1", "seed of the thermal structure"),
+    "component": ("1", "mixture component flown (-1: not a mixture)"),
+}
 
 
 def _status_attrs() -> dict[str, Any]:
     from rhoguide.simulation import Status
 
     members = sorted(Status, key=int)
+    names = Status.names()
     return {
         "flag_values": np.array([int(m) for m in members], dtype=np.int8),
-        "flag_meanings": " ".join(m.name.lower() for m in members),
+        "flag_meanings": " ".join(names[int(m)] for m in members),
     }
 
 
@@ -302,22 +328,37 @@ def result_to_dataset(params: Sequence[CaseParams], result: Any,
     ds["status"] = ("case", np.asarray(result.status).astype(np.int8))
     ds["status"].attrs.update(status_attrs if status_attrs is not None else _status_attrs())
     scalars = {
-        "range_to_go_m": ("range_to_go", float, "m", "signed, + undershoot"),
-        "crossrange_m": ("crossrange", float, "m", "+ right of the target's great circle"),
+        "range_to_go_m": ("range_to_go", float, "m",
+                          "signed terminal range to go, + undershoot (short of the target)"),
+        "crossrange_m": ("crossrange", float, "m",
+                         "terminal crossrange, + right of the entry-to-target great circle"),
         "miss_m": ("miss", float, "m", "terminal miss distance"),
         "final_altitude_m": ("final_altitude", float, "m", "altitude at termination"),
-        "final_speed_mps": ("final_speed", float, "m/s", "Mars-relative speed at termination"),
-        "peak_load_g": ("peak_load_g", float, "g_Earth", "peak sensed aerodynamic load"),
+        "final_speed_mps": ("final_speed", float, "m s-1", "Mars-relative speed at termination"),
+        "peak_load_g": ("peak_load_g", float, "9.80665 m s-2",
+                        "peak sensed aerodynamic load, in standard gravities"),
         "guidance_calls": ("guidance_calls", np.int32, "1", "FNPEG calls"),
         "reversals": ("reversals", np.int32, "1", "bank reversals"),
         "time_of_flight_s": ("time_of_flight", float, "s", "time of flight"),
+        "peak_heat_rate_w_m2": ("peak_heat_rate", float, "W m-2",
+                                "peak convective stagnation-point heat rate (Sutton-Graves)"),
+        "heat_load_j_m2": ("heat_load", float, "J m-2",
+                           "convective stagnation-point heat load (Sutton-Graves)"),
+        "peak_dynamic_pressure_pa": ("peak_dynamic_pressure", float, "Pa",
+                                     "peak dynamic pressure"),
+        "final_mach": ("final_mach", float, "1", "Mach number at termination"),
+        "final_dynamic_pressure_pa": ("final_dynamic_pressure", float, "Pa",
+                                      "dynamic pressure at termination"),
     }
     for name, (attr, dtype, units, desc) in scalars.items():
-        ds[name] = ("case", np.asarray(getattr(result, attr)).astype(dtype))
+        values = getattr(result, attr, None)
+        if values is None:  # a result without this quantity (a test double)
+            continue
+        ds[name] = ("case", np.asarray(values).astype(dtype))
         ds[name].attrs.update(units=units, long_name=desc)
     for key, values in getattr(result, "extra", {}).get("estimator", {}).items():
         ds[f"estimator_{key}"] = ("case", np.asarray(values))
-        ds[f"estimator_{key}"].attrs.update(long_name=f"estimator diagnostic {key}")
+        ds[f"estimator_{key}"].attrs.update(units="1", long_name=f"estimator diagnostic {key}")
     if record:
         from rhoguide.constants import R_MARS
         from rhoguide.sensors import FEATURES
@@ -340,7 +381,7 @@ def result_to_dataset(params: Sequence[CaseParams], result: Any,
                                    np.stack([np.asarray(t.state(TARGET_ALTITUDES).density)
                                              for t in tables]))
             ds = ds.assign_coords(target_altitude=TARGET_ALTITUDES)
-            ds["truth_density"].attrs.update(units="kg m-3")
+            ds["truth_density"].attrs.update(units="kg m-3", long_name="truth density")
             ds["target_altitude"].attrs.update(units="m")
         r = np.where(valid, np.asarray(result.features)[..., 0], np.nan)
         with np.errstate(invalid="ignore"):
@@ -386,6 +427,7 @@ def nominal_truth(dispersions: str = "paper", mission: Any = None) -> Atmosphere
 def run_chunk(task: ChunkTask) -> xr.Dataset:
     """Fly one chunk: draw, realise the truth atmospheres, simulate, tabulate."""
     from rhoguide.estimators import make_estimator
+    from rhoguide.estimators.registry import receive
     from rhoguide.sensors import NoiseModel
     from rhoguide.simulation import SimulationSettings, simulate
 
@@ -394,6 +436,7 @@ def run_chunk(task: ChunkTask) -> xr.Dataset:
     params = task.params()
     lat, lon = truth_site(cfg.mission)
     tables = [truth_table(p, spec, lat, lon) for p in params]
+    receive(cfg.estimator, task.estimator_factory)
     estimator = make_estimator(cfg.estimator, **dict(cfg.estimator_options))
     result = simulate(
         cfg.mission, cfg.vehicle, cfg.guidance,
@@ -419,11 +462,48 @@ def _backfill(config: CampaignConfig) -> dict[str, dict[str, Any]]:
     """Guidance fields added after campaigns were first stored, at the defaults that those
     campaigns flew with: resuming such a campaign reads them as present (``check_resume``)."""
     from rhoguide.guidance.fnpeg import ADDED_FIELDS, GuidanceConfig
+    from rhoguide.vehicle import Vehicle
 
-    if not isinstance(config.guidance, GuidanceConfig):
-        return {}
-    default = GuidanceConfig()
-    return {"guidance": {k: _to_plain(getattr(default, k)) for k in ADDED_FIELDS}}
+    out: dict[str, dict[str, Any]] = {}
+    if isinstance(config.guidance, GuidanceConfig):
+        default = GuidanceConfig()
+        out["guidance"] = {k: _to_plain(getattr(default, k)) for k in ADDED_FIELDS}
+    if isinstance(config.vehicle, Vehicle):
+        # nose_radius came with the heat rate; it does not enter the dynamics
+        out["vehicle"] = {"nose_radius": Vehicle().nose_radius}
+    return out
+
+
+@contextmanager
+def _workers_skip_main(chunk_fn: Callable[..., Any]):
+    """Keep spawned workers from re-running the caller's ``__main__`` script.
+
+    A spawned worker (``multiprocessing`` "spawn", what the local pool and Dask's local
+    cluster use) re-imports the parent's main script before it runs anything; a script that
+    starts a campaign at top level, without an ``if __name__ == "__main__":`` guard, would
+    start it again in every worker and break the pool. While the workers start, the script
+    is hidden from ``multiprocessing`` behind a bare stand-in module. Nothing a worker runs
+    needs it: chunk tasks are rhoguide objects, and a user's estimator travels by value
+    (``ChunkTask.estimator_factory``). A ``chunk_fn`` defined in ``__main__`` keeps the
+    script visible (it must be importable there; such a script needs the guard)."""
+    import sys
+    import types
+
+    main = sys.modules.get("__main__")
+    hide = (main is not None and getattr(chunk_fn, "__module__", None) != "__main__"
+            and (getattr(main, "__file__", None) is not None
+                 or getattr(main, "__spec__", None) is not None))
+    if not hide:
+        yield
+        return
+    stand_in = types.ModuleType("__main__")
+    stand_in.__dict__["__builtins__"] = main.__dict__.get("__builtins__")
+    sys.modules["__main__"] = stand_in
+    try:
+        yield
+    finally:
+        if sys.modules.get("__main__") is stand_in:
+            sys.modules["__main__"] = main
 
 
 def run_campaign(
@@ -437,6 +517,7 @@ def run_campaign(
     *,
     chunk_fn: Callable[[ChunkTask], xr.Dataset] = run_chunk,
     summarize: Callable[[xr.Dataset], Mapping[str, Any]] | None = None,
+    summary_extra: Mapping[str, Any] | None = None,
 ) -> CampaignResult:
     """Run (or resume) a campaign into ``out_dir``.
 
@@ -454,7 +535,16 @@ def run_campaign(
         progress: rich progress bar on stderr.
         chunk_fn: the module-level function that flies a chunk (tests substitute a fake).
         summarize: ``ds -> dict`` (default ``rhoguide.evaluation.summarize(ds).to_dict()``).
+        summary_extra: more fields for ``summary.json`` (the API's and CLI's description of
+            the run: gamma0 source, lateral channel, ...).
+
+    Writes ``environment.json`` (``rhoguide._environment``: versions, git commit, command
+    line, platform) beside the results on every run. Works from a script without a
+    ``__main__`` guard: see :func:`_workers_skip_main`.
     """
+    from rhoguide._environment import ENVIRONMENT_FILE, write_environment
+    from rhoguide.estimators.registry import shippable
+
     t0 = time.perf_counter()
     out = Path(out_dir)
     resolved = config.to_dict()
@@ -493,7 +583,10 @@ def run_campaign(
             done = storage.verify_shards(out, done, stored, lambda c: range(
                 c * config.chunk_size, max(c * config.chunk_size,
                                            min((c + 1) * config.chunk_size, config.cases))))
-        tasks = chunk_tasks(config, skip=done)
+        write_environment(out / ENVIRONMENT_FILE)
+        payload = shippable(config.estimator)
+        tasks = [dataclasses.replace(t, estimator_factory=payload)
+                 for t in chunk_tasks(config, skip=done)]
 
         def on_result(task: ChunkTask, ds: xr.Dataset) -> None:
             got = np.asarray(ds["case_index"].values)
@@ -504,13 +597,15 @@ def run_campaign(
 
         done_cases = sum(min(config.chunk_size, config.cases - c * config.chunk_size)
                          for c in done if c < config.n_chunks)
-        execute(tasks, chunk_fn, on_result, backend=backend, workers=workers,
-                scheduler=scheduler, progress=progress, total_cases=config.cases,
-                done_cases=done_cases,
-                resume_hint=f"rerun the same command with --resume (--out {out})")
+        with _workers_skip_main(chunk_fn) if backend != "serial" else nullcontext():
+            execute(tasks, chunk_fn, on_result, backend=backend, workers=workers,
+                    scheduler=scheduler, progress=progress, total_cases=config.cases,
+                    done_cases=done_cases,
+                    resume_hint=f"rerun the same command with --resume (--out {out})")
         wall = time.perf_counter() - t0
         cases_path = storage.merge(out, summarize=summarize,
-                                   extra={"wall_s": round(wall, 3),
+                                   extra={**dict(summary_extra or {}),
+                                          "wall_s": round(wall, 3),
                                           "estimator": config.estimator,
                                           "chunks_run": len(tasks), "chunks_skipped": len(done)},
                                    expected_cases=config.cases)

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from rhoguide._io import file_mode
 from rhoguide.errors import ConfigError
 
 __all__ = [
@@ -81,6 +82,7 @@ def atomic_path(final: Path) -> Iterator[Path]:
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
+    os.fchmod(fd, file_mode())  # follow the umask, not mkstemp's 0600
     os.close(fd)
     tmp = Path(tmp_name)
     try:

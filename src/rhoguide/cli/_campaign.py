@@ -11,61 +11,62 @@ from typing import Annotated, Any
 import typer
 
 from rhoguide.cli import app
-from rhoguide.cli._common import emit_json, friendly_errors, guidance_for, parse_gamma0
+from rhoguide.cli._common import BackendChoice, Lateral, emit_json, friendly_errors, parse_gamma0
 from rhoguide.errors import ConfigError
-
-_BACKENDS = ("local", "dask", "serial")
 
 
 def _check_estimator(name: str) -> None:
-    from rhoguide.estimators import available
+    from rhoguide.estimators.registry import factory_for
 
-    names = available()
-    if "lstm" not in names:
-        names = [*names, "lstm"]
-    if name not in names:
-        raise ConfigError(f"--estimator = {name!r}: allowed {', '.join(sorted(names))}")
+    try:
+        factory_for(name)
+    except ConfigError as exc:
+        raise ConfigError(f"--{exc}") from None
 
 
 def _default_out(estimator: str, dispersions: str, seed: int, noise: bool) -> Path:
     tag = dispersions.split(":", 1)[0]
-    return Path("campaigns") / f"{estimator}-{tag}-seed{seed}{'-noise' if noise else ''}"
+    name = estimator.rsplit(":", 1)[-1] if ":" in estimator else estimator
+    return Path("campaigns") / f"{name}-{tag}-seed{seed}{'-noise' if noise else ''}"
 
 
 @app.command()
 @friendly_errors
 def campaign(
-    estimator: Annotated[str, typer.Option(help="exponential | fading-memory | ideal | oracle | lstm")],  # noqa: E501
+    estimator: Annotated[str, typer.Option(help="estimator: exponential | fading-memory | ideal | oracle | lstm | ekf, an installed plug-in, or FILE.py:CLASS / MODULE:CLASS")],  # noqa: E501
     cases: Annotated[int, typer.Option(help="number of cases (>= 1)")],
     dispersions: Annotated[str, typer.Option(help="paper | nominal | gram:PATH | uniform:dust=LO..HI,wave=LO..HI,rpscale=X")] = "paper",  # noqa: E501
-    gamma0: Annotated[str | None, typer.Option(help="entry flight-path angle [deg], or 'auto' (trim on the preset's nominal atmosphere); default: the mission's")] = None,  # noqa: E501
+    gamma0: Annotated[str | None, typer.Option(help="entry flight-path angle (deg), or 'auto' (trim on the preset's nominal atmosphere); default: the mission's")] = None,  # noqa: E501
     seed: Annotated[int, typer.Option(help="campaign seed (>= 0): case i draws from (seed, i)")] = 0,  # noqa: E501
-    lateral: Annotated[str, typer.Option(help="guidance lateral channel: deadband (the paper's) | predictive; recorded in config.json")] = "deadband",  # noqa: E501
-    workers: Annotated[int | None, typer.Option(help="worker processes (default: all cores)")] = None,  # noqa: E501
-    backend: Annotated[str, typer.Option(help="local | dask | serial")] = "local",
-    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address tcp://HOST:PORT (backend dask); default: a local cluster")] = None,  # noqa: E501
+    lateral: Annotated[Lateral, typer.Option(help="guidance lateral channel (deadband is the paper's); recorded in config.json")] = Lateral.deadband,  # noqa: E501
+    workers: Annotated[int | None, typer.Option(help="worker processes (default: all cores; not with --backend serial)")] = None,  # noqa: E501
+    backend: Annotated[BackendChoice, typer.Option(help="where chunks run")] = BackendChoice.local,  # noqa: E501
+    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address tcp://HOST:PORT (--backend dask only); default: a local cluster")] = None,  # noqa: E501
     chunk_size: Annotated[int, typer.Option(help="cases per chunk/shard (fixed by the config)")] = 50,  # noqa: E501
     noise: Annotated[bool, typer.Option("--noise", help="paper Table 4 measurement noise")] = False,  # noqa: E501
     save_dataset: Annotated[bool, typer.Option("--save-dataset", help="also store features and truth density (LSTM training data)")] = False,  # noqa: E501
-    model: Annotated[Path | None, typer.Option(help="LSTM checkpoint (estimator lstm)")] = None,
+    model: Annotated[Path | None, typer.Option(help="LSTM checkpoint (--estimator lstm only)")] = None,  # noqa: E501
+    deploy_box: Annotated[str | None, typer.Option(help="count the landed cases inside an end-condition box, e.g. mach=1.1..2.2,q_pa=250..850 (keys mach, q_pa (Pa), altitude_km (km), speed_mps (m/s))")] = None,  # noqa: E501
     out: Annotated[Path | None, typer.Option(help="campaign directory (default campaigns/ESTIMATOR-PRESET-seedS)")] = None,  # noqa: E501
     resume: Annotated[bool, typer.Option("--resume", help="continue the campaign in --out")] = False,  # noqa: E501
     progress: Annotated[bool, typer.Option(help="progress bar on stderr")] = True,
     json_out: Annotated[bool, typer.Option("--json", help="print the summary as one JSON object on stdout")] = False,  # noqa: E501
 ) -> None:
-    """Run (or --resume) a Monte Carlo campaign; write shards, cases.nc and summary.json.
+    """Run (or --resume) a Monte Carlo campaign; write shards, cases.nc, summary.json,
+    config.json and environment.json.
 
     Statistics count every case: within_2km is over all cases (a case that did not land is
-    never within 2 km); the *_landed_* fields are over landed cases only.
+    never within 2 km); the *_landed_* fields are over landed cases only. EDL quantities
+    (peak_heat_rate_w_cm2, heat_load_j_cm2, peak_dynamic_pressure_pa, final_mach,
+    peak_load_g) are given as mean, std, p01, p99, min, max over all cases.
 
     Exit codes: 0 done; 1 a chunk failed (finished shards are kept); 2 bad input or
     configuration, or --out is held by another running campaign; 3 the campaign finished
     but is implausible: no case landed, or the mean miss over all cases exceeds 50 km (a
     warning on stderr says which; results are written); 130 interrupted (SIGINT/SIGTERM).
     """
-    from rhoguide.campaign import CampaignConfig, CampaignInterrupted, ChunkFailed, run_campaign
-    from rhoguide.campaign.executors import validate_scheduler_address
-    from rhoguide.constants import DEG
+    from rhoguide.api import campaign as api_campaign
+    from rhoguide.campaign import CampaignInterrupted, ChunkFailed, parse_dispersions
 
     if cases < 1:
         raise ConfigError(f"--cases = {cases}: must be an integer >= 1")
@@ -75,46 +76,33 @@ def campaign(
         raise ConfigError(f"--seed = {seed}: must be an integer >= 0")
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers = {workers}: must be an integer >= 1")
-    if backend not in _BACKENDS:
-        raise ConfigError(f"--backend = {backend!r}: allowed {', '.join(_BACKENDS)}")
-    if scheduler is not None:
-        if backend != "dask":
-            raise ConfigError("--scheduler needs --backend dask")
-        validate_scheduler_address(scheduler)
+    if workers is not None and workers > 1 and backend == BackendChoice.serial:
+        raise ConfigError(f"--workers = {workers} does not apply to --backend serial (one "
+                          "process); use --backend local")
+    if scheduler is not None and backend != BackendChoice.dask:
+        raise ConfigError("--scheduler needs --backend dask")
+    if model is not None and estimator != "lstm":
+        raise ConfigError("--model is for --estimator lstm only")
     _check_estimator(estimator)
-    guidance = guidance_for(lateral)
-    options: dict[str, Any] = {}
-    if model is not None:
-        if estimator != "lstm":
-            raise ConfigError("--model is for --estimator lstm only")
-        options["path"] = str(model)
     try:
-        from rhoguide.campaign import parse_dispersions
-
         spec = parse_dispersions(dispersions)
     except ConfigError as exc:
         raise ConfigError(f"--dispersions: {exc}") from None
-
     g = parse_gamma0(gamma0)
-    gamma0_source = "mission default" if g is None else "--gamma0"
-    if g == "auto":
-        from rhoguide.cli._core import nominal_truth
-        from rhoguide.guidance.trim import trim_gamma0
-
-        if not json_out:
-            typer.echo(f"trimming gamma0 on the nominal atmosphere of {spec.name} ...", err=True)
-        g = trim_gamma0(nominal_truth(spec.name)).gamma0
-        gamma0_source = "auto (trim)"
-    config = CampaignConfig(
-        guidance=guidance,
-        estimator=estimator, cases=cases, estimator_options=options, dispersions=spec.name,
-        seed=seed, chunk_size=chunk_size, noise=noise,
-        gamma0=None if g is None else float(g), save_dataset=save_dataset,
-    )
     out_dir = out if out is not None else _default_out(estimator, spec.name, seed, noise)
+
+    def log(msg: str) -> None:
+        if not json_out:
+            typer.echo(msg, err=True)
+
     try:
-        res = run_campaign(config, out_dir, workers=workers, backend=backend,  # type: ignore[arg-type]
-                           scheduler=scheduler, resume=resume, progress=progress)
+        res = api_campaign(
+            estimator=estimator, cases=cases, dispersions=spec.name, seed=seed, out=out_dir,
+            workers=workers, backend=backend.value, noise=noise, model=model,
+            gamma0_deg=None if g is None else ("auto" if g == "auto" else float(str(gamma0))),
+            lateral=lateral.value, chunk_size=chunk_size, save_dataset=save_dataset,
+            resume=resume, progress=progress, scheduler=scheduler, deploy_box=deploy_box,
+            log=log)
     except CampaignInterrupted as exc:
         typer.echo(str(exc), err=True)
         raise typer.Exit(130) from None
@@ -123,19 +111,13 @@ def campaign(
                    "rerun with --resume.", err=True)
         raise typer.Exit(1) from None
 
-    summary = dict(res.summary)
-    summary.update(out=str(res.out_dir), cases_file=str(res.cases_path),
-                   gamma0_deg=config.entry_flight_path_angle / DEG, gamma0_source=gamma0_source,
-                   dispersions=spec.name, seed=seed, noise=noise, lateral=lateral)
-    from rhoguide.evaluation import Summary, implausible
-
-    warnings = implausible(Summary.from_dict(summary))
-    summary["warnings"] = warnings
+    summary = res.summary()
+    warnings = summary["warnings"]
     if json_out:
         emit_json(summary)
     else:
-        _print_table(summary, estimator, cases, spec.name)
-        typer.echo(f"wrote {res.cases_path} and {res.summary_path}")
+        _print_table(summary, res.config.estimator, cases, spec.name)
+        typer.echo(f"wrote {summary['cases_file']} and {out_dir / 'summary.json'}")
     for w in warnings:
         typer.echo(f"warning: {w}; check --gamma0 and --dispersions", err=True)
     if warnings:
@@ -148,23 +130,45 @@ IMPLAUSIBLE_EXIT = 3
 
 def _print_table(summary: dict[str, Any], estimator: str, cases: int, name: str) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
-    table = Table(title=f"rhoguide campaign: {estimator}, {cases} cases, {name}")
-    table.add_column("quantity")
+    table = Table(title=escape(f"rhoguide campaign: {estimator}, {cases} cases, {name}"))
+    table.add_column("quantity (unit)")
     table.add_column("value", justify="right")
     rows = [
-        ("miss mean, all cases [km]", summary.get("mean_km")),
-        ("miss std, all cases [km]", summary.get("std_km")),
-        ("miss p01, all cases [km]", summary.get("p01_km")),
-        ("miss p99, all cases [km]", summary.get("p99_km")),
-        ("within 2 km, of all cases", summary.get("within_2km")),
+        ("miss mean, all cases (km)", summary.get("mean_km")),
+        ("miss std, all cases (km)", summary.get("std_km")),
+        ("miss p01, all cases (km)", summary.get("p01_km")),
+        ("miss p99, all cases (km)", summary.get("p99_km")),
+        ("within 2 km, of all cases (fraction)", summary.get("within_2km")),
         ("landed / cases", f"{summary.get('landed')} / {summary.get('cases')}"),
-        ("miss mean, landed [km]", summary.get("mean_landed_km")),
-        ("miss p99, landed [km]", summary.get("p99_landed_km")),
-        ("status", summary.get("status_counts")), ("gamma0 [deg]", summary["gamma0_deg"]),
-        ("wall [s]", summary.get("wall_s")),
+        ("miss mean, landed (km)", summary.get("mean_landed_km")),
+        ("miss p99, landed (km)", summary.get("p99_landed_km")),
+    ]
+    for key, label in (("peak_heat_rate_w_cm2", "peak heat rate (W/cm²)"),
+                       ("heat_load_j_cm2", "heat load (J/cm²)"),
+                       ("peak_dynamic_pressure_pa", "peak dynamic pressure (Pa)"),
+                       ("peak_load_g", "peak load (g)"), ("final_mach", "final Mach (-)")):
+        stats = summary.get(key)
+        if isinstance(stats, dict):
+            rows.append((f"{label}, mean / p99 / max",
+                         " / ".join(_fmt(stats.get(k)) for k in ("mean", "p99", "max"))))
+    box = summary.get("deploy_box")
+    if isinstance(box, dict):
+        limits = ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in box.get("box", {}).items())
+        rows.append(("deploy box", limits))
+        rows.append(("landed in the deploy box / cases",
+                     f"{box.get('inside')} / {summary.get('cases')}"))
+    rows += [
+        ("status (cases)", summary.get("status_counts")),
+        ("gamma0 (deg)", summary.get("gamma0_deg")),
+        ("wall (s)", summary.get("wall_s")),
     ]
     for k, v in rows:
-        table.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
+        table.add_row(escape(k), escape(_fmt(v)))
     Console().print(table)
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.3f}" if isinstance(v, float) else ("n/a" if v is None else str(v))

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import functools
-import json
 import sys
 from collections.abc import Callable
+from enum import Enum, StrEnum
 from typing import Any, TypeVar
 
 import typer
@@ -33,8 +33,26 @@ def friendly_errors(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+class Lateral(StrEnum):
+    """``--lateral``: the guidance lateral channel (``GuidanceConfig.lateral``)."""
+
+    deadband = "deadband"
+    predictive = "predictive"
+
+
+class BackendChoice(StrEnum):
+    """``--backend``: where campaign chunks run (``campaign.executors.BACKENDS``)."""
+
+    local = "local"
+    dask = "dask"
+    serial = "serial"
+
+
 def emit_json(obj: dict) -> None:
-    sys.stdout.write(json.dumps(obj, default=float) + "\n")
+    """Print ``obj`` as one line of strict JSON (NaN -> null, inf -> "inf") on stdout."""
+    from rhoguide._io import dumps_strict
+
+    sys.stdout.write(dumps_strict(obj, default=float) + "\n")
     sys.stdout.flush()
 
 
@@ -54,10 +72,12 @@ def parse_gamma0(text: str | None) -> float | None | str:
     return check_range("--gamma0", val, -60.0, 0.0, "deg") * DEG
 
 
-def parse_lateral(text: str) -> str:
+def parse_lateral(text: str | Lateral) -> str:
     """``--lateral``: the guidance lateral channel, validated (``GuidanceConfig.lateral``)."""
     from rhoguide.guidance.fnpeg import LATERAL_MODES
 
+    if isinstance(text, Enum):
+        text = str(text.value)
     if text not in LATERAL_MODES:
         raise ConfigError(f"--lateral = {text!r}: allowed {', '.join(LATERAL_MODES)}")
     return text

@@ -15,11 +15,12 @@ calls (zero-order hold), so each 1 s guidance interval is integrated exactly by 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from rhoguide.constants import G0_MARS, MU_MARS, OMEGA_MARS, R_MARS
+from rhoguide.constants import G0_MARS, MU_MARS, OMEGA_MARS, R_MARS, SUTTON_GRAVES_K_MARS
 
 #: Status codes written by ``propagate`` (mirrored by ``rhoguide.simulation.Status``).
 RUNNING = -1
@@ -109,15 +110,29 @@ def _aero_magnitude(x, row, h0, dh, inv2beta, ld, rp):
 
 
 @njit(cache=True)
+def _heating(x, row, h0, dh, rp, kq):
+    """Sutton-Graves stagnation-point heat rate kq sqrt(rho) V^3 [W/m^2] (kq = k / sqrt(r_n))
+    and dynamic pressure rho V^2 / 2 [Pa] of one state."""
+    rn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+    v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+    rho = math.exp(interp_log(row, h0, dh, rn - rp))
+    return kq * math.sqrt(rho) * v2 * math.sqrt(v2), 0.5 * rho * v2
+
+
+@njit(cache=True)
 def propagate_kernel(
     x, sigma, status, logtab, h0, dh, inv2beta, ld, dt, nsub, e_final, h_floor, h_ceiling,
-    peak_load, t, t_final, t_max, mu, rp, omega, vscale2,
+    peak_load, t, t_final, t_max, mu, rp, omega, vscale2, kq, peak_heat, heat_load, peak_q,
 ):
     """Advance every running case (status == RUNNING) by ``nsub`` RK4 steps of ``dt``.
 
     Terminates a case when its energy reaches ``e_final`` (the crossing is located within the
     step by two secant refinements of the step length), below ``h_floor`` (crash), above
-    ``h_ceiling`` climbing (skip-out) or past ``t_max``. Updates x, status, peak_load, t_final.
+    ``h_ceiling`` climbing (skip-out) or past ``t_max``. Updates x, status, peak_load, t_final,
+    and the heating record: peak_heat (Sutton-Graves heat rate [W/m^2], coefficient kq =
+    k / sqrt(r_n)), heat_load (its time integral [J/m^2], trapezoidal over each RK4 step) and
+    peak_q (dynamic pressure [Pa]), sampled at every RK4 step end (the final partial step
+    included).
     """
     n = x.shape[0]
     xn = np.empty(6)
@@ -135,6 +150,7 @@ def propagate_kernel(
         for j in range(6):
             xc[j] = x[i, j]
         tc = t
+        q_prev, _q = _heating(xc, row, h0, dh, rp, kq)
         for _ in range(nsub):
             e0 = _energy(xc, rp, vscale2)
             _rk4(xc, sigma[i], row, h0, dh, inv2beta, ld, mu, rp, omega, dt,
@@ -159,6 +175,10 @@ def propagate_kernel(
                 for j in range(6):
                     xc[j] = xn[j]
                 tc += frac
+                q_new, q_dyn = _heating(xc, row, h0, dh, rp, kq)
+                heat_load[i] += 0.5 * (q_prev + q_new) * frac
+                peak_heat[i] = max(peak_heat[i], q_new)
+                peak_q[i] = max(peak_q[i], q_dyn)
                 status[i] = LANDED
                 break
             for j in range(6):
@@ -167,6 +187,11 @@ def propagate_kernel(
             load = _aero_magnitude(xc, row, h0, dh, inv2beta, ld, rp)
             if load > peak_load[i]:
                 peak_load[i] = load
+            q_new, q_dyn = _heating(xc, row, h0, dh, rp, kq)
+            heat_load[i] += 0.5 * (q_prev + q_new) * dt
+            q_prev = q_new
+            peak_heat[i] = max(peak_heat[i], q_new)
+            peak_q[i] = max(peak_q[i], q_dyn)
             rn = math.sqrt(xc[0] * xc[0] + xc[1] * xc[1] + xc[2] * xc[2])
             hgt = rn - rp
             if hgt < h_floor:
@@ -187,14 +212,45 @@ def propagate(
     x: np.ndarray, sigma: np.ndarray, status: np.ndarray, logtab: np.ndarray,
     h0: float, dh: float, beta: float, lift_to_drag: float, dt: float, nsub: int,
     e_final: float, h_floor: float, h_ceiling: float, peak_load: np.ndarray, t: float,
-    t_final: np.ndarray, t_max: float,
+    t_final: np.ndarray, t_max: float, heating: HeatingRecord | None = None,
 ) -> None:
-    """Python front of :func:`propagate_kernel` with Mars constants filled in (in place)."""
+    """Python front of :func:`propagate_kernel` with Mars constants filled in (in place).
+
+    ``heating``: accumulators of the heat rate, heat load and dynamic pressure (updated in
+    place; a throw-away record when None)."""
+    if heating is None:
+        heating = HeatingRecord.zeros(x.shape[0], 1.0)
     propagate_kernel(
         x, sigma, status, logtab, h0, dh, 0.5 / beta, lift_to_drag, dt, nsub, e_final,
         h_floor, h_ceiling, peak_load, t, t_final, t_max, MU_MARS, R_MARS, OMEGA_MARS,
-        G0_MARS * R_MARS,
+        G0_MARS * R_MARS, SUTTON_GRAVES_K_MARS / math.sqrt(heating.nose_radius),
+        heating.peak_heat_rate, heating.heat_load, heating.peak_dynamic_pressure,
     )
+
+
+@dataclass
+class HeatingRecord:
+    """Per-case accumulators that :func:`propagate` updates: peak convective stagnation-point
+    heat rate [W/m^2] (Sutton-Graves, Mars constant), heat load [J/m^2], peak dynamic
+    pressure [Pa], for a vehicle of nose radius ``nose_radius`` [m]."""
+
+    nose_radius: float
+    peak_heat_rate: np.ndarray
+    heat_load: np.ndarray
+    peak_dynamic_pressure: np.ndarray
+
+    @classmethod
+    def zeros(cls, n: int, nose_radius: float) -> HeatingRecord:
+        return cls(float(nose_radius), np.zeros(n), np.zeros(n), np.zeros(n))
+
+
+def stagnation_heat_rate(density: np.ndarray, speed: np.ndarray, nose_radius: float
+                         ) -> np.ndarray:
+    """Sutton-Graves convective stagnation-point heat rate q = k sqrt(rho / r_n) V^3 [W/m^2]
+    with the Mars constant ``constants.SUTTON_GRAVES_K_MARS`` (vectorised; SI in)."""
+    rho = np.asarray(density, dtype=float)
+    v = np.asarray(speed, dtype=float)
+    return SUTTON_GRAVES_K_MARS * np.sqrt(rho / float(nose_radius)) * v**3
 
 
 def state_derivative(x: np.ndarray, sigma: float, logtab_row: np.ndarray, h0: float, dh: float,

@@ -30,9 +30,12 @@ from rhoguide.evaluation.report import (
     write_report,
 )
 from rhoguide.evaluation.stats import (
+    EDL_FIELDS,
     IMPLAUSIBLE_MEAN_KM,
+    DeployBox,
     Summary,
     curriculum_converged,
+    edl_statistics,
     implausible,
     landed_mask,
     load_results,
@@ -45,15 +48,18 @@ from rhoguide.evaluation.stats import (
 from rhoguide.evaluation.tables import comparison_table, write_table_csv
 
 __all__ = [
+    "EDL_FIELDS",
     "IMPLAUSIBLE_MEAN_KM",
     "SOURCE",
     "TABLE7_NOISELESS",
     "TABLE9_NOISY",
     "PaperStats",
+    "DeployBox",
     "ReportSection",
     "Summary",
     "comparison_table",
     "curriculum_converged",
+    "edl_statistics",
     "environment_info",
     "exponential_density",
     "implausible",

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
 from rhoguide._plotting import (
@@ -46,6 +48,8 @@ __all__ = [
     "DPI",
     "ESTIMATOR_COLORS",
     "exponential_density",
+    "flight_figure",
+    "miss_scatter_figure",
     "plot_curriculum",
     "plot_density_error",
     "plot_density_profiles",
@@ -70,16 +74,18 @@ def _landed(ds: xr.Dataset, variable: str) -> np.ndarray:
     return np.asarray(ds[variable].values, dtype=float)[landed_mask(ds)]
 
 
-def plot_miss_scatter(results: Results, path: PathArg, *, title: str | None = None) -> Path:
-    """Fig. 8 / 10: terminal positions of landed cases in the target plane.
+def miss_scatter_figure(results: Results, *, title: str | None = None) -> Figure:
+    """Fig. 8 / 10 as a matplotlib Figure (not saved): terminal positions of landed cases in
+    the target plane.
 
-    x: crossrange [km] (``crossrange_m``, + right of the target's great circle); y: downrange
-    offset from the target [km] = ``-range_to_go_m`` (+ overshoot, - undershoot). The 2 km
-    circle is drawn; the legend gives each estimator's fraction of ``miss_m <= 2 km``.
+    x: crossrange [km] (``crossrange_m``, + right of the entry-to-target great circle); y:
+    range to go [km] (``range_to_go_m``, + undershoot, short of the target), the one sign
+    convention of the JSON, the files and the histogram. The 2 km circle is drawn; the legend
+    gives each estimator's fraction of ``miss_m <= 2 km``.
     """
     fig, (ax,) = new_figure(width=6.4, height=6.0)
     for i, (name, ds) in enumerate(_as_mapping(results).items()):
-        down = -_landed(ds, "range_to_go_m") / KM
+        down = _landed(ds, "range_to_go_m") / KM
         cross = _landed(ds, "crossrange_m") / KM
         miss = _landed(ds, "miss_m")
         frac = np.count_nonzero(miss <= WITHIN_RADIUS_M) / miss.size if miss.size else math.nan
@@ -90,12 +96,17 @@ def plot_miss_scatter(results: Results, path: PathArg, *, title: str | None = No
     ax.plot(r_km * np.cos(theta), r_km * np.sin(theta), "k--", lw=1.0, label="2 km radius")
     ax.plot([0.0], [0.0], marker="+", color="k", ms=12, ls="none")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("crossrange (km)")
-    ax.set_ylabel("downrange (km), + overshoot")
+    ax.set_xlabel("crossrange (km), + right of track")
+    ax.set_ylabel("range to go (km), + undershoot")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     ax.set_title(title or "Terminal accuracy")
-    return save_figure(fig, path)
+    return fig
+
+
+def plot_miss_scatter(results: Results, path: PathArg, *, title: str | None = None) -> Path:
+    """:func:`miss_scatter_figure` written to ``path`` (PNG)."""
+    return save_figure(miss_scatter_figure(results, title=title), path)
 
 
 def _gaussian_pdf(x: np.ndarray, mu: float, sigma: float) -> np.ndarray:
@@ -314,3 +325,41 @@ def plot_flight(traj: xr.Dataset, out_dir: PathArg, *, prefix: str = "flight") -
     ax.set_title("Density along the flight")
     paths.append(save_figure(fig, out / f"{prefix}_density.png"))
     return paths
+
+
+def flight_figure(traj: xr.Dataset) -> Figure:
+    """One flight on one matplotlib Figure (not saved), four panels: altitude against speed,
+    ground track (with the target when the attributes hold it), bank angle, and the
+    stagnation-point heat rate with the dynamic pressure (when the trajectory holds them)."""
+    t = np.asarray(traj["time"].values, dtype=float)
+    h_km = np.asarray(traj["altitude_m"].values, dtype=float) / KM
+    fig = Figure(figsize=(11.0, 8.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots(2, 2)
+    ax[0, 0].plot(np.asarray(traj["speed_mps"].values, dtype=float) / KM, h_km)
+    ax[0, 0].set(xlabel="speed (km/s)", ylabel="altitude (km)", title="Altitude vs speed")
+    lon = np.degrees(np.asarray(traj["longitude_rad"].values, dtype=float))
+    lat = np.degrees(np.asarray(traj["latitude_rad"].values, dtype=float))
+    ax[0, 1].plot(lon, lat, label="ground track")
+    if "target_longitude_rad" in traj.attrs and "target_latitude_rad" in traj.attrs:
+        ax[0, 1].plot([math.degrees(float(traj.attrs["target_longitude_rad"]))],
+                      [math.degrees(float(traj.attrs["target_latitude_rad"]))], "r*", ms=12,
+                      label="target")
+    ax[0, 1].set(xlabel="longitude (deg)", ylabel="latitude (deg)", title="Ground track")
+    ax[0, 1].legend(loc="best")
+    ax[1, 0].plot(t, np.degrees(np.asarray(traj["bank_rad"].values, dtype=float)))
+    ax[1, 0].axhline(0.0, color="k", lw=0.8)
+    ax[1, 0].set(xlabel="time (s)", ylabel="bank angle (deg)", title="Bank angle")
+    if "heat_rate_w_m2" in traj:
+        ax[1, 1].plot(t, np.asarray(traj["heat_rate_w_m2"].values, dtype=float) * 1e-4,
+                      color="tab:red", label="heat rate")
+        ax[1, 1].set(xlabel="time (s)", ylabel="stagnation heat rate (W/cm²)",
+                     title="Heating and dynamic pressure")
+        if "dynamic_pressure_pa" in traj:
+            q = ax[1, 1].twinx()
+            q.plot(t, np.asarray(traj["dynamic_pressure_pa"].values, dtype=float) / 1e3,
+                   color="tab:blue", label="dynamic pressure")
+            q.set_ylabel("dynamic pressure (kPa)")
+    for a in ax.flat:
+        a.grid(True, alpha=0.3)
+    return fig

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
-import platform
-import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
 from typing import Any
+
+from rhoguide._environment import environment_info, write_environment
+from rhoguide._io import strict_json
+
+__all__ = ["ReportSection", "environment_info", "write_environment", "write_report"]
 
 
 @dataclass(frozen=True)
@@ -22,40 +24,6 @@ class ReportSection:
     text: str = ""
     table_md: str | None = None
     figures: Sequence[str | PathLike[str]] = field(default_factory=tuple)
-
-
-def _version(module: str) -> str | None:
-    try:
-        mod = importlib.import_module(module)
-    except Exception:  # any import failure means "not available"
-        return None
-    return str(getattr(mod, "__version__", "unknown"))
-
-
-def environment_info() -> dict[str, Any]:
-    """Versions and machine: python, numpy, torch (None if not importable), numba, xarray,
-    matplotlib, rhoguide, platform, and device (the CUDA device name, else "cpu")."""
-    info: dict[str, Any] = {
-        "python": sys.version.split()[0],
-        "numpy": _version("numpy"),
-        "torch": _version("torch"),
-        "numba": _version("numba"),
-        "xarray": _version("xarray"),
-        "matplotlib": _version("matplotlib"),
-        "rhoguide": _version("rhoguide"),
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "device": "cpu",
-    }
-    if info["torch"] is not None:
-        try:
-            import torch
-
-            if torch.cuda.is_available():
-                info["device"] = torch.cuda.get_device_name(0)
-        except Exception:  # a broken CUDA setup still means CPU here
-            pass
-    return info
 
 
 def _link(fig: str | PathLike[str], out_dir: Path) -> str:
@@ -96,15 +64,8 @@ def write_report(
         for fig in sec.figures:
             rel = _link(fig, out)
             lines += [f"![{Path(rel).stem}]({rel})", ""]
-    lines += ["## Environment", "", "```json", json.dumps(env, indent=2, default=str), "```", ""]
+    lines += ["## Environment", "", "```json",
+              json.dumps(strict_json(env), indent=2, default=str), "```", ""]
     path = out / filename
     path.write_text("\n".join(lines), encoding="utf-8")
     return path
-
-
-def write_environment(path: str | PathLike[str]) -> Path:
-    """Write :func:`environment_info` as JSON to ``path`` (e.g. next to a result) and return it."""
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(environment_info(), indent=2, default=str) + "\n", encoding="utf-8")
-    return out

@@ -46,6 +46,13 @@ class Summary:
     ``within_2km_landed`` (fraction of landed cases within 2 km); NaN with no landed case.
     ``status_counts`` maps every status name to its count over all cases. ``std`` is the
     sample standard deviation (ddof = 1); percentiles use numpy's default (linear) method.
+
+    ``edl`` holds the entry quantities of every case with a finite value (:data:`EDL_FIELDS`:
+    peak heat rate [W/cm^2], heat load [J/cm^2], peak dynamic pressure [Pa], final Mach
+    number, peak load [g]), each as ``{mean, std, p01, p99, min, max}``; ``to_dict`` writes
+    each under its own key. ``deploy_box``: the end-condition check when one was asked for
+    (:class:`DeployBox`): the box, the cases that ended landed inside it, their fraction of
+    all cases.
     """
 
     mean_km: float
@@ -61,6 +68,8 @@ class Summary:
     p01_landed_km: float = math.nan
     p99_landed_km: float = math.nan
     within_2km_landed: float = math.nan
+    edl: dict[str, dict[str, float]] = field(default_factory=dict)
+    deploy_box: dict[str, Any] | None = None
 
     @property
     def landed(self) -> int:
@@ -78,6 +87,10 @@ class Summary:
         out.update(cases=int(self.cases), completed=int(self.completed),
                    landed=int(self.completed),
                    status_counts={str(k): int(v) for k, v in self.status_counts.items()})
+        for key, stats in self.edl.items():
+            out[key] = {k: _num(float(v)) for k, v in stats.items()}
+        if self.deploy_box is not None:
+            out["deploy_box"] = dict(self.deploy_box)
         return out
 
     @classmethod
@@ -91,7 +104,11 @@ class Summary:
         counts = {str(k): int(v) for k, v in dict(d.get("status_counts", {})).items()}
         stats = {k: num(d.get(k)) for k in _STAT_FIELDS}
         landed = d.get("completed", d.get("landed", counts.get(LANDED_NAME, 0)))
+        edl = {k: {s: num(v) for s, v in dict(d[k]).items()} for k in EDL_FIELDS
+               if isinstance(d.get(k), Mapping)}
+        box = d.get("deploy_box")
         return cls(cases=int(d["cases"]), completed=int(landed), status_counts=counts,
+                   edl=edl, deploy_box=dict(box) if isinstance(box, Mapping) else None,
                    **stats)
 
 
@@ -195,9 +212,135 @@ def _percentile_sorted(a: np.ndarray, q: float) -> float:
     return float(a[lo] + (a[hi] - a[lo]) * frac)
 
 
-def summarize(ds: xr.Dataset) -> Summary:
+#: EDL quantities of :attr:`Summary.edl`: summary key -> (per-case variable in ``cases.nc``,
+#: factor from its SI unit to the summary's unit).
+EDL_FIELDS: dict[str, tuple[str, float]] = {
+    "peak_heat_rate_w_cm2": ("peak_heat_rate_w_m2", 1e-4),
+    "heat_load_j_cm2": ("heat_load_j_m2", 1e-4),
+    "peak_dynamic_pressure_pa": ("peak_dynamic_pressure_pa", 1.0),
+    "final_mach": ("final_mach", 1.0),
+    "peak_load_g": ("peak_load_g", 1.0),
+}
+
+
+def edl_statistics(ds: xr.Dataset) -> dict[str, dict[str, float]]:
+    """``{key: {mean, std, p01, p99, min, max}}`` of each :data:`EDL_FIELDS` quantity present
+    in ``ds``, over the cases with a finite value (all statuses), in the summary's units."""
+    out: dict[str, dict[str, float]] = {}
+    for key, (var, factor) in EDL_FIELDS.items():
+        if var not in ds:
+            continue
+        x = np.asarray(ds[var].values, dtype=float) * factor
+        x = x[np.isfinite(x)]
+        if x.size == 0:
+            out[key] = dict.fromkeys(("mean", "std", "p01", "p99", "min", "max"), math.nan)
+            continue
+        out[key] = {
+            "mean": float(np.mean(x)),
+            "std": float(np.std(x, ddof=1)) if x.size > 1 else math.nan,
+            "p01": float(np.percentile(x, 1.0)),
+            "p99": float(np.percentile(x, 99.0)),
+            "min": float(np.min(x)),
+            "max": float(np.max(x)),
+        }
+    return out
+
+
+@dataclass(frozen=True)
+class DeployBox:
+    """An end-condition box (a parachute-deploy box): ranges of the final Mach number, the
+    final dynamic pressure [Pa], altitude [m] and speed [m/s]; None leaves one open.
+
+    A case is inside when it landed (reached the target energy) and its final values lie in
+    every given range (bounds included). Example: the Mars Science Laboratory's supersonic
+    parachute box, Mach 1.1-2.2 at 250-850 Pa (Way et al., "Mars Science Laboratory: Entry,
+    Descent, and Landing System Performance", IEEE Aerospace Conference 2007); the paper's
+    HIAD ends at about Mach 5 and far above 850 Pa, outside that box by design."""
+
+    mach: tuple[float, float] | None = None
+    dynamic_pressure: tuple[float, float] | None = None
+    altitude: tuple[float, float] | None = None
+    speed: tuple[float, float] | None = None
+
+    #: name in :meth:`parse` text -> (field, factor from the text's unit to SI, variable).
+    KEYS = {
+        "mach": ("mach", 1.0, "final_mach"),
+        "q_pa": ("dynamic_pressure", 1.0, "final_dynamic_pressure_pa"),
+        "altitude_km": ("altitude", 1e3, "final_altitude_m"),
+        "speed_mps": ("speed", 1.0, "final_speed_mps"),
+    }
+
+    def __post_init__(self) -> None:
+        from rhoguide.errors import ConfigError
+
+        given = False
+        for name, (attr, _f, _v) in self.KEYS.items():
+            rng = getattr(self, attr)
+            if rng is None:
+                continue
+            given = True
+            lo, hi = (float(v) for v in rng)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise ConfigError(f"deploy box {name} = {rng!r}: need finite LO <= HI")
+            object.__setattr__(self, attr, (lo, hi))
+        if not given:
+            raise ConfigError("deploy box: give at least one of " + ", ".join(self.KEYS))
+
+    @classmethod
+    def parse(cls, text: str) -> DeployBox:
+        """``"mach=1.1..2.2,q_pa=250..850"`` (keys: mach, q_pa, altitude_km, speed_mps)."""
+        from rhoguide.errors import ConfigError
+
+        fields: dict[str, tuple[float, float]] = {}
+        for part in (p.strip() for p in str(text).split(",") if p.strip()):
+            key, _, rng = part.partition("=")
+            key = key.strip()
+            if key not in cls.KEYS or ".." not in rng:
+                raise ConfigError(
+                    f"--deploy-box = {text!r}: each item is KEY=LO..HI with KEY one of "
+                    f"{', '.join(cls.KEYS)} (for example mach=1.1..2.2,q_pa=250..850)")
+            attr, factor, _ = cls.KEYS[key]
+            try:
+                lo, hi = (float(v) * factor for v in rng.split("..", 1))
+            except ValueError:
+                raise ConfigError(f"--deploy-box {key} = {rng!r}: LO..HI must be numbers"
+                                  ) from None
+            fields[attr] = (lo, hi)
+        return cls(**fields)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        """The box in the units of :meth:`parse` (km for altitude)."""
+        out = {}
+        for name, (attr, factor, _) in self.KEYS.items():
+            rng = getattr(self, attr)
+            if rng is not None:
+                out[name] = [rng[0] / factor, rng[1] / factor]
+        return out
+
+    def inside(self, ds: xr.Dataset) -> np.ndarray:
+        """Boolean mask (case,): landed and inside every given range."""
+        mask = landed_mask(ds)
+        for _name, (attr, _f, var) in self.KEYS.items():
+            rng = getattr(self, attr)
+            if rng is None:
+                continue
+            x = np.asarray(ds[var].values, dtype=float) if var in ds else \
+                np.full(mask.shape, np.nan)
+            mask &= (x >= rng[0]) & (x <= rng[1])
+        return mask
+
+    def count(self, ds: xr.Dataset) -> dict[str, Any]:
+        """``{"box": ..., "inside": n, "fraction": n / cases}`` of a campaign's cases."""
+        mask = self.inside(ds)
+        n = int(mask.size)
+        return {"box": self.to_dict(), "inside": int(np.count_nonzero(mask)),
+                "fraction": float(np.count_nonzero(mask) / n) if n else None}
+
+
+def summarize(ds: xr.Dataset, deploy_box: DeployBox | None = None) -> Summary:
     """Summary of the terminal miss ``miss_m``: over all cases, and over landed cases (the
-    ``*_landed_*`` fields). See :class:`Summary` for how a case that did not land counts."""
+    ``*_landed_*`` fields). See :class:`Summary` for how a case that did not land counts.
+    With the EDL statistics of the variables present, and the ``deploy_box`` count."""
     counts = status_counts(ds)
     mask = landed_mask(ds)
     miss_all = np.asarray(ds["miss_m"].values, dtype=float)
@@ -220,6 +363,8 @@ def summarize(ds: xr.Dataset) -> Summary:
         p01_landed_km=p01_l,
         p99_landed_km=p99_l,
         within_2km_landed=within / n if n else math.nan,
+        edl=edl_statistics(ds),
+        deploy_box=deploy_box.count(ds) if deploy_box is not None else None,
     )
 
 

@@ -1,0 +1,240 @@
+"""``rhoguide.campaign`` and ``rhoguide.load_campaign``: Monte Carlo campaigns and their
+:class:`CampaignResult`."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from rhoguide.api._common import estimator_name
+from rhoguide.errors import ConfigError
+
+if TYPE_CHECKING:
+    import xarray as xr
+    from matplotlib.figure import Figure
+
+    from rhoguide.campaign.runner import CampaignConfig
+    from rhoguide.evaluation.stats import DeployBox, Summary
+    from rhoguide.guidance.fnpeg import GuidanceConfig
+    from rhoguide.mission import Mission
+    from rhoguide.vehicle import Vehicle
+
+#: Keys of :meth:`CampaignResult.summary` that describe where and how long, not what: they
+#: differ between two runs of the same campaign.
+RUN_KEYS: tuple[str, ...] = ("out", "cases_file", "wall_s", "chunks_run", "chunks_skipped")
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """A finished campaign: its config, per-case results and stored summary.
+
+    Attributes:
+        config: the resolved :class:`~rhoguide.campaign.runner.CampaignConfig`.
+        cases: per-case Dataset (dim and coordinate ``case``; the ``cases.nc`` schema of
+            docs/architecture.md), in memory.
+        stored: the ``summary.json`` dict.
+        out_dir: the campaign directory, or None when it ran in a temporary one.
+    """
+
+    config: CampaignConfig
+    cases: xr.Dataset
+    stored: dict[str, Any]
+    out_dir: Path | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """The dict that ``rhoguide campaign --json`` prints: the miss statistics over all
+        and over landed cases, the EDL statistics, the status counts, the run's description
+        and ``warnings`` (``evaluation.implausible``)."""
+        from rhoguide.evaluation import Summary, implausible
+
+        out = dict(self.stored)
+        out["out"] = None if self.out_dir is None else str(self.out_dir)
+        out["cases_file"] = None if self.out_dir is None else str(self.out_dir / "cases.nc")
+        out["warnings"] = implausible(Summary.from_dict(out))
+        return out
+
+    def statistics(self) -> Summary:
+        """The stored summary as an ``evaluation.Summary``."""
+        from rhoguide.evaluation import Summary
+
+        return Summary.from_dict(self.stored)
+
+    def table(self) -> str:
+        """A Markdown table of the miss statistics (``evaluation.comparison_table``)."""
+        from rhoguide.evaluation.tables import comparison_table
+
+        return comparison_table({self.config.estimator: self.statistics()})
+
+    def plot(self, path: str | os.PathLike[str] | None = None) -> Figure:
+        """The miss scatter of the landed cases (``evaluation.figures.miss_scatter_figure``);
+        written as PNG to ``path`` when given."""
+        from rhoguide.evaluation.figures import miss_scatter_figure
+
+        fig = miss_scatter_figure({self.config.estimator: self.cases})
+        if path is not None:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(path, dpi=150, format="png")
+        return fig
+
+
+def load_campaign(path: str | os.PathLike[str]) -> CampaignResult:
+    """The :class:`CampaignResult` of a finished campaign directory (or its ``cases.nc``)."""
+    import xarray as xr
+
+    from rhoguide.campaign.runner import CampaignConfig
+
+    p = Path(path)
+    out_dir = p.parent if p.is_file() else p
+    cases = out_dir / "cases.nc"
+    if not cases.is_file():
+        raise ConfigError(f"{path}: no cases.nc (is it a finished campaign directory?)")
+    with xr.open_dataset(cases, engine="h5netcdf") as f:
+        ds = f.load()
+    try:
+        config = CampaignConfig.load(out_dir)
+        stored = json.loads((out_dir / "summary.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{out_dir}: unreadable config.json or summary.json ({exc})") from None
+    return CampaignResult(config, ds, stored, out_dir)
+
+
+def campaign(
+    estimator: Any = "oracle",
+    cases: int = 20,
+    dispersions: str = "paper",
+    seed: int = 0,
+    out: str | os.PathLike[str] | None = None,
+    workers: int | None = 1,
+    backend: str = "local",
+    noise: bool = False,
+    model: str | os.PathLike[str] | None = None,
+    *,
+    gamma0_deg: float | str | None = None,
+    lateral: str = "deadband",
+    chunk_size: int = 50,
+    save_dataset: bool = False,
+    resume: bool = False,
+    progress: bool = False,
+    scheduler: str | None = None,
+    deploy_box: str | DeployBox | None = None,
+    mission: Mission | None = None,
+    vehicle: Vehicle | None = None,
+    guidance: GuidanceConfig | None = None,
+    estimator_options: Mapping[str, Any] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> CampaignResult:
+    """Run (or ``resume``) a Monte Carlo campaign and return its :class:`CampaignResult`.
+
+    Args:
+        estimator: a registered name, an Estimator instance or subclass (registered under
+            its ``name`` and shipped to the workers by value: no importable module and no
+            ``if __name__ == "__main__":`` guard needed), or a ``FILE.py:ATTR`` spec.
+        cases: number of cases (>= 1); case i draws its dispersions from ``(seed, i)``.
+        dispersions: ``paper``, ``nominal``, ``gram:PATH``, ``uniform:...`` (see
+            ``rhoguide.campaign.dispersions``).
+        out: campaign directory (shards, ``cases.nc``, ``summary.json``, ``config.json``,
+            ``environment.json``); None: a temporary directory, removed afterwards (the
+            result is kept in memory; ``CampaignResult.out_dir`` is None).
+        workers, backend, scheduler: ``local`` processes (``workers`` of them; None: every
+            core), ``dask`` (``scheduler`` address, else a local cluster) or ``serial``.
+        noise: the paper's Table 4 measurement noise.
+        model: LSTM checkpoint (estimator ``lstm`` only).
+        gamma0_deg: entry flight-path angle [deg], ``"auto"`` (trim on the preset's nominal
+            atmosphere) or None (the mission's).
+        lateral: guidance lateral channel (``deadband`` | ``predictive``).
+        chunk_size, save_dataset, resume, progress: see ``rhoguide campaign --help``.
+        deploy_box: an end-condition box counted in the summary (``"mach=1.1..2.2,
+            q_pa=250..850"`` or a ``DeployBox``); it does not change the results.
+        mission, vehicle, guidance: defaults: the paper's.
+        estimator_options: keyword options for the estimator (JSON-able; stored in config).
+        log: receives progress messages (the trim); default: none.
+
+    Raises ConfigError on bad input; ``campaign.ChunkFailed`` / ``CampaignInterrupted`` as
+    ``run_campaign``.
+    """
+    from dataclasses import replace
+
+    from rhoguide.campaign import CampaignConfig, parse_dispersions, run_campaign
+    from rhoguide.campaign.executors import BACKENDS, validate_scheduler_address
+    from rhoguide.constants import DEG
+    from rhoguide.errors import check_range
+    from rhoguide.evaluation.stats import DeployBox
+    from rhoguide.evaluation.stats import summarize as _summarize
+    from rhoguide.guidance.fnpeg import LATERAL_MODES, GuidanceConfig
+
+    name = estimator_name(estimator, model)
+    for key, value, low in (("cases", cases, 1), ("chunk_size", chunk_size, 1),
+                            ("seed", seed, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ConfigError(f"{key} = {value!r}: must be an integer >= {low}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ConfigError(f"workers = {workers!r}: must be an integer >= 1 (or None: all cores)")
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend = {backend!r}: allowed {', '.join(BACKENDS)}")
+    if backend == "serial" and workers not in (None, 1):
+        raise ConfigError(f"workers = {workers} does not apply to backend 'serial' (one "
+                          "process); use backend 'local' or leave workers out")
+    if scheduler is not None:
+        if backend != "dask":
+            raise ConfigError("scheduler applies to backend 'dask' only")
+        validate_scheduler_address(scheduler)
+    if lateral not in LATERAL_MODES:
+        raise ConfigError(f"lateral = {lateral!r}: allowed {', '.join(LATERAL_MODES)}")
+    guidance = replace(guidance if guidance is not None else GuidanceConfig(), lateral=lateral)
+    options = dict(estimator_options or {})
+    if model is not None:
+        options["path"] = str(model)
+    spec = parse_dispersions(dispersions)
+    box = DeployBox.parse(deploy_box) if isinstance(deploy_box, str) else deploy_box
+
+    gamma0: float | None = None
+    source = "mission default"
+    if isinstance(gamma0_deg, str):
+        if gamma0_deg.strip().lower() != "auto":
+            raise ConfigError(f"gamma0_deg = {gamma0_deg!r}: give degrees in [-60, 0] or 'auto'")
+        from rhoguide.api._common import nominal_atmosphere
+        from rhoguide.guidance.trim import trim_gamma0
+
+        if log is not None:
+            log(f"trimming gamma0 on the nominal atmosphere of {spec.name} ...")
+        gamma0 = trim_gamma0(nominal_atmosphere(spec.name, mission), mission, vehicle,
+                             guidance).gamma0
+        source = "auto (trim)"
+    elif gamma0_deg is not None:
+        gamma0 = check_range("gamma0_deg", gamma0_deg, -60.0, 0.0, "deg") * DEG
+        source = "--gamma0"
+    config = CampaignConfig(
+        estimator=name, cases=cases, estimator_options=options, dispersions=spec.name,
+        seed=seed, chunk_size=chunk_size, noise=bool(noise), gamma0=gamma0,
+        save_dataset=bool(save_dataset), mission=mission, vehicle=vehicle, guidance=guidance,
+    )
+    described = {"gamma0_deg": config.entry_flight_path_angle / DEG, "gamma0_source": source,
+                 "dispersions": spec.name, "seed": seed, "noise": bool(noise),
+                 "lateral": guidance.lateral}
+
+    def summarize(ds: xr.Dataset) -> dict[str, Any]:
+        return _summarize(ds, deploy_box=box).to_dict()
+
+    tmp = None
+    if out is None:
+        if resume:
+            raise ConfigError("resume needs out= (the campaign directory to continue)")
+        tmp = tempfile.TemporaryDirectory(prefix="rhoguide-campaign-")
+        out_dir = Path(tmp.name)
+    else:
+        out_dir = Path(out)
+    try:
+        res = run_campaign(config, out_dir, workers=workers, backend=backend,  # type: ignore[arg-type]
+                           scheduler=scheduler, resume=resume, progress=progress,
+                           summarize=summarize, summary_extra=described)
+        return CampaignResult(config, res.dataset, dict(res.summary),
+                              None if tmp is not None else res.out_dir)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
