@@ -5,7 +5,8 @@ The public API (loaded on first use, so that ``import rhoguide`` stays light):
 - :func:`fly` -> :class:`Flight`: one guided entry (``.summary()``, ``.trajectory``,
   ``.plot()``);
 - :func:`campaign` -> :class:`CampaignResult`, :func:`load_campaign`: Monte Carlo campaigns
-  (``.summary()``, ``.cases``, ``.table()``, ``.plot()``);
+  (``.summary()``, ``.cases``, ``.table()``, ``.plot()``); ``rhoguide.campaign`` is also the
+  subpackage of that name, whose module is callable as the function;
 - :func:`nominal_atmosphere`, :func:`dispersed_atmosphere`: the truth atmospheres the CLI
   and the campaigns fly;
 - :class:`Estimator`, :class:`EstimatorContext`, :class:`OnboardDensity`,
@@ -90,7 +91,12 @@ def __getattr__(name: str) -> Any:
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'rhoguide' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
+    if name == "campaign":
+        # the subpackage rhoguide.campaign owns the attribute once imported; it is callable
+        # as rhoguide.api.campaign (rhoguide/campaign/__init__.py), so hand out the package
+        value = importlib.import_module("rhoguide.campaign")
+    else:
+        value = getattr(importlib.import_module(module), name)
     globals()[name] = value
     return value
 

@@ -138,6 +138,9 @@ def reproduce(
     else:
         state = {"preset": cfg, "stages": {}}
         write_json_atomic(state_path, state)
+    from rhoguide._environment import write_environment
+
+    write_environment(out / "environment.json")  # versions, git commit, command line
     stages: dict[str, float] = state["stages"]
     curriculum_cfg = replace(preset.curriculum, lateral=preset.lateral,
                              train=replace(preset.curriculum.train, device=device))

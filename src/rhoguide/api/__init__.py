@@ -20,7 +20,7 @@ name with :func:`register_estimator` (docs/api.md).
 
 from __future__ import annotations
 
-from rhoguide.api._campaigns import CampaignResult, campaign, load_campaign
+from rhoguide.api._campaigns import RUN_KEYS, CampaignResult, campaign, load_campaign
 from rhoguide.api._common import (
     dispersed_atmosphere,
     nominal_atmosphere,
@@ -30,6 +30,7 @@ from rhoguide.api._common import (
 from rhoguide.api._flight import Flight, fly
 
 __all__ = [
+    "RUN_KEYS",
     "CampaignResult",
     "Flight",
     "campaign",

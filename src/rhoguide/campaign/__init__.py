@@ -7,9 +7,20 @@ Public API::
     res.summary["mean_km"], res.dataset["miss_m"]
 
 Any single case can be re-flown from ``(config, case_index)``: see :func:`draw`.
+
+This package shares its name with the public function ``rhoguide.campaign(...)``
+(``rhoguide.api.campaign``): the package module is callable and calling it runs that
+function, so ``rhoguide.campaign(estimator=..., cases=...)`` works whether or not the package
+was imported first. The call reaches the API layer by name at call time only (no import of a
+higher layer at import time).
 """
 
 from __future__ import annotations
+
+import importlib as _importlib
+import sys as _sys
+import types as _types
+from typing import Any as _Any
 
 from rhoguide.campaign.dispersions import (
     CaseParams,
@@ -60,3 +71,13 @@ __all__ = [
     "truth_table",
     "write_shard",
 ]
+
+
+class _CallablePackage(_types.ModuleType):
+    """The ``rhoguide.campaign`` package, callable as ``rhoguide.api.campaign``."""
+
+    def __call__(self, *args: _Any, **kwargs: _Any) -> _Any:
+        return _importlib.import_module("rhoguide.api").campaign(*args, **kwargs)
+
+
+_sys.modules[__name__].__class__ = _CallablePackage

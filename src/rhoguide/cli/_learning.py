@@ -99,6 +99,9 @@ def train_cmd(
 
             init, _ = load_checkpoint(init_model)
         result = train(dataset, cfg, out, resume=resume, progress=progress, init_model=init)
+        from rhoguide._environment import write_environment
+
+        write_environment(Path(out) / "environment.json")
     except (ValueError, RuntimeError) as exc:
         raise ConfigError(str(exc)) from None
     h = result.history
