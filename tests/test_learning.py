@@ -433,7 +433,9 @@ def test_evaluate_density(ds, tmp_path):
     from rhoguide.learning.evaluate import evaluate_density
 
     m = _model(ds)
-    ev = evaluate_density(m, ds, cases=np.arange(20), out_dir=tmp_path, irreducible_samples=500)
+    # synthetic data record no perturbation scale: give the bound one
+    ev = evaluate_density(m, ds, cases=np.arange(20), out_dir=tmp_path, irreducible_samples=500,
+                          rpscale=2.0)
     assert ev.error_pct.shape == (ds.sizes["step"], 39)
     assert ev.at_guidance_start_pct.shape == (39,) and np.isfinite(ev.at_end_pct).all()
     assert (ev.count[0] == 20) and ev.figure is not None and ev.figure.exists()

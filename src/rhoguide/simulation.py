@@ -183,7 +183,8 @@ def simulate(
 
     fnpeg = FNPEG(mission, vehicle, guidance)
     fnpeg.reset(n)
-    estimator.reset(n, EstimatorContext(vehicle, truth if estimator.needs_truth else None))
+    estimator.reset(n, EstimatorContext(vehicle, truth if estimator.needs_truth else None,
+                                        guidance.activation_load))
 
     x = np.tile(mission.entry_cartesian(), (n, 1))
     status = np.full(n, eom.RUNNING, dtype=np.int64)
@@ -220,7 +221,7 @@ def simulate(
             for i in ridx:
                 seen[i] = noise.apply(meas[i], rngs[i])
         estimator.update(seen, running)
-        load = np.linalg.norm(meas[:, 6:9], axis=1)
+        load = np.linalg.norm(seen[:, 6:9], axis=1)  # the sensed load, as the estimators see it
         newly = running & ~guiding & (load >= guidance.activation_load)
         guidance_start[newly] = k
         guiding |= newly

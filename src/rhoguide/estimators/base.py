@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from rhoguide.atmosphere.base import ONBOARD_GRID, AltitudeGrid
+from rhoguide.constants import ACTIVATION_LOAD
 from rhoguide.vehicle import Vehicle
 
 if TYPE_CHECKING:
@@ -41,8 +42,13 @@ class OnboardDensity:
 
 @dataclass(frozen=True)
 class EstimatorContext:
+    """What an estimator is told about the flight: the vehicle, the truth (only for those
+    that declare ``needs_truth``) and the sensed aerodynamic load [m/s^2] at which guidance
+    starts (``GuidanceConfig.activation_load``)."""
+
     vehicle: Vehicle
     truth: Sequence[AtmosphereTable] | None = None
+    activation_load: float = ACTIVATION_LOAD
 
 
 class Estimator(ABC):

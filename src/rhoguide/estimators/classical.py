@@ -49,20 +49,25 @@ class FadingMemoryEstimator(ExponentialEstimator):
     rho_L = L / L*, rho_D = D / D* with L, D the sensed lift and drag magnitudes and L*, D* those
     of the exponential model at the measured altitude and speed; filtered as
     x_n = x_{n-1} + (1 - beta)(rho - x_{n-1}), initial ratios 1, at every 1 Hz measurement
-    once the sensed load reaches ``activation_load`` (the guidance calls), and used to scale
-    the predictor's lift and drag.
+    once the sensed load reaches ``activation_load`` (default: the guidance's,
+    ``EstimatorContext.activation_load``, so that the filter starts with the guidance calls),
+    and used to scale the predictor's lift and drag.
     """
 
     name = "fading-memory"
 
-    def __init__(self, beta: float = 0.9, activation_load: float = ACTIVATION_LOAD,
+    def __init__(self, beta: float = 0.9, activation_load: float | None = None,
                  **kw: float) -> None:
         super().__init__(**kw)
         self.beta = check_range("fading-memory.beta", beta, 0.0, 0.999999)
-        self.activation_load = activation_load
+        self._own_load = None if activation_load is None else check_range(
+            "fading-memory.activation_load", activation_load, 0.0, 1e3, "m/s^2")
+        self.activation_load = ACTIVATION_LOAD if activation_load is None else activation_load
 
     def reset(self, n: int, context: EstimatorContext) -> None:
         super().reset(n, context)
+        self.activation_load = (context.activation_load if self._own_load is None
+                                else self._own_load)
         self.ratio_l = np.ones(n)
         self.ratio_d = np.ones(n)
 

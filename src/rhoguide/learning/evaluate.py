@@ -69,7 +69,10 @@ class DensityEvaluation:
         return json.dumps(self.to_dict(), indent=1)
 
 
-def _rpscale(ds: xr.Dataset, default: float = 2.0) -> np.ndarray | float:
+def _rpscale(ds: xr.Dataset) -> np.ndarray | float | None:
+    """The perturbation scale a data set was flown with: a per-case variable, a number in its
+    ``source_config``, or the rpscale of the campaign's uniform dispersion spec; None when
+    the data set records none (synthetic data, MarsGRAM profiles)."""
     for name in ("rpscale", "perturbation_scale"):
         if name in ds:
             return np.asarray(ds[name].values, dtype=np.float64)
@@ -93,7 +96,17 @@ def _rpscale(ds: xr.Dataset, default: float = 2.0) -> np.ndarray | float:
         found = find(json.loads(ds.attrs.get("source_config", "") or "{}"))
     except (TypeError, ValueError):
         found = None
-    return default if found is None else found
+    if found is None:
+        from rhoguide.campaign.runner import CampaignConfig
+        from rhoguide.errors import ConfigError
+
+        try:
+            spec = CampaignConfig.from_dict(
+                json.loads(ds.attrs.get("source_config", "") or "{}")).spec
+        except (TypeError, ValueError, KeyError, ConfigError):
+            return None
+        return float(spec.rpscale) if spec.kind == "uniform" else None
+    return found
 
 
 def dispersion_prior(ds: xr.Dataset) -> Any:
@@ -153,6 +166,7 @@ def evaluate_density(
     out_dir: str | os.PathLike[str] | None = None,
     n_trajectories: int = 50,
     irreducible: bool = True,
+    rpscale: float | None = None,
     irreducible_samples: int = 4000,
     truth_grid: AltitudeGrid | None = TRUTH_GRID,
     bayes: bool = True,
@@ -170,8 +184,9 @@ def evaluate_density(
             and the truth exactly at every altitude measured so far, at the data set's 1 Hz
             samples, and predicts the rest by conditional median
             (``rhoguide.atmosphere.sampled_ideal_relative_error``; ``irreducible_samples``
-            Monte Carlo draws, perturbation scale from the data set's campaign config, default
-            2). Between two samples the bridge error remains, so no estimator fed these
+            Monte Carlo draws, perturbation scale ``rpscale``, default the data set's own;
+            when neither gives one the bound is skipped, ``extra["irreducible_skipped"]``
+            says why). Between two samples the bridge error remains, so no estimator fed these
             measurements reaches 0 at flown altitudes. The continuous-profile version
             (``ideal_relative_error``: zero at and above the vehicle) goes to
             ``extra["irreducible_continuous_at_guidance_start_pct"]``.
@@ -244,8 +259,13 @@ def evaluate_density(
     rows = np.flatnonzero(has_gs)
     h_gs = alt[rows, gs[rows]]
     p_gs = None  # the bound at each case's guidance start (n_gs, 39)
+    known = _rpscale(ds) if rpscale is None else rpscale
+    if irreducible and known is None:
+        irreducible = False
+        extra["irreducible_skipped"] = ("the data set records no perturbation scale (rpscale) "
+                                        "and none was given: no ideal-predictor bound")
     if irreducible:
-        rps = float(np.nanmean(np.atleast_1d(_rpscale(ds))))
+        rps = float(np.nanmean(np.atleast_1d(known)))
         per = _sampled_irreducible(rps, alt, irreducible_samples, truth_grid)  # (n, T, 39)
         with np.errstate(invalid="ignore", divide="ignore"):
             irr_step = np.where(valid[:, :, None], per, 0.0).sum(axis=0) / count[:, None]
