@@ -243,6 +243,11 @@ def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
                 raise ConfigError(f"dispersions: {key.strip()} value {val!r} is not a number "
                                   "or a range LO..HI") from None
             name = keys[key.strip()]
+            if name in kwargs:
+                raise ConfigError(f"dispersions: {key.strip()} is given twice in {s!r}")
+            if name in ("rpscale", "thermal_sd") and hi:
+                raise ConfigError(f"dispersions: {key.strip()} = {val!r}: one number, not a "
+                                  "range (it is not drawn per case)")
             kwargs[name] = rng[0] if name in ("rpscale", "thermal_sd") else rng
         return DispersionSpec.uniform(**kwargs)  # type: ignore[arg-type]
     raise ConfigError(

@@ -1,10 +1,17 @@
 """Curriculum learning with the LSTM in the guidance loop (paper Algorithm 1, s. IV.D).
 
 Iteration 0 trains on data flown with the exponential model in FNPEG. Iteration k >= 1 flies a
-campaign with the model of iteration k-1 in the loop, computes the terminal range-to-go mean and
+campaign with the model of iteration k-1 in the loop, computes the terminal miss mean and
 standard deviation, and stops when both changed by less than ``tolerance`` (relative) since the
 previous LSTM campaign; otherwise it builds a data set from that campaign and retrains,
 warm-started from the previous model.
+
+Common random numbers (``common_draws``, the default): every LSTM campaign flies the same
+draws (seed + 1), so the change from one iteration to the next is the models' difference and
+not sampling noise (with fresh draws at 2000 cases the mean's relative standard error, 2-3 %,
+is the size of the 3 % tolerance). Each change is recorded with its standard error over the
+paired cases (``se_delta_mean``, ``se_delta_std``: bootstrap over cases, both iterations
+resampled together).
 
 Data: each iteration retrains on the data of its own campaign only (``keep_previous=False``,
 as the paper regenerates its data set): the point of the curriculum is to match the
@@ -39,8 +46,10 @@ from rhoguide.learning.train import TrainConfig, train
 class CurriculumConfig:
     """Curriculum settings.
 
-    cases: cases per data-generating campaign; seed: campaign seed of iteration 0 (iteration k
-    flies seed + k, fresh draws each time); train: the training config of iteration 0;
+    cases: cases per data-generating campaign; seed: campaign seed of iteration 0;
+    common_draws: every LSTM campaign flies seed + 1 (the same draws: common random numbers);
+    False: iteration k flies seed + k, fresh draws each time; train: the training config of
+    iteration 0;
     retrain_epochs: epochs of each warm-started retraining; max_iterations: LSTM campaigns at
     most; tolerance: relative change of mean and std that stops it (paper: 3 %); lateral:
     the guidance lateral channel its campaigns fly (``GuidanceConfig.lateral``).
@@ -57,13 +66,20 @@ class CurriculumConfig:
     chunk_size: int = 50
     keep_previous: bool = False
     lateral: str = "deadband"
+    common_draws: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["train"] = asdict(self.train)
         if d["lateral"] == "deadband":  # curricula stored before the field flew the deadband
             d.pop("lateral")
+        if not d["common_draws"]:  # curricula stored before the field flew fresh draws
+            d.pop("common_draws")
         return d
+
+    def campaign_seed(self, k: int) -> int:
+        """Seed of iteration k's campaign (k = 0: the exponential-model data)."""
+        return self.seed + (min(k, 1) if self.common_draws else k)
 
 
 @dataclass
@@ -84,6 +100,34 @@ def _dataset_for(campaign_dir: Path, path: Path, seed: int) -> Path:
 
 def _relative_change(prev: float, cur: float) -> float:
     return abs(cur - prev) / abs(prev) if prev else float("inf")
+
+
+#: Bootstrap resamples of ``paired_change``.
+BOOTSTRAP: int = 400
+
+
+def paired_change(prev: np.ndarray, cur: np.ndarray, seed: int = 0) -> dict[str, float]:
+    """Relative changes of the mean and standard deviation of the miss from ``prev`` to
+    ``cur`` (per-case misses [m], the same cases in the same order), with their standard
+    errors: the spread of the two changes over ``BOOTSTRAP`` resamples of the cases, the same
+    resample for both iterations (so a common draw's difficulty cancels)."""
+    prev, cur = np.asarray(prev, float), np.asarray(cur, float)
+    if prev.shape != cur.shape:
+        raise ValueError(f"paired_change needs the same cases: {prev.shape} vs {cur.shape}")
+    ok = np.isfinite(prev) & np.isfinite(cur)
+    prev, cur = prev[ok], cur[ok]
+    idx = np.random.default_rng(seed).integers(0, prev.size, (BOOTSTRAP, prev.size))
+    pm, cm = prev[idx].mean(axis=1), cur[idx].mean(axis=1)
+    ps, cs = prev[idx].std(axis=1), cur[idx].std(axis=1)
+    return {"delta_mean": _relative_change(prev.mean(), cur.mean()),
+            "delta_std": _relative_change(prev.std(), cur.std()),
+            "se_delta_mean": float(np.std((cm - pm) / pm)),
+            "se_delta_std": float(np.std((cs - ps) / ps))}
+
+
+def _load_miss(it_dir: Path) -> np.ndarray | None:
+    p = it_dir / "miss_m.npy"
+    return np.load(p) if p.exists() else None
 
 
 def run_curriculum(
@@ -132,7 +176,8 @@ def run_curriculum(
     # iteration 0: exponential-model data, first training
     it0 = out / "iter-00"
     it0.mkdir(exist_ok=True)
-    camp0 = initial_campaign or campaign("iter-00/campaign", "exponential", config.seed, {})
+    camp0 = initial_campaign or campaign("iter-00/campaign", "exponential",
+                                         config.campaign_seed(0), {})
     ds0 = _dataset_for(camp0, it0 / "dataset.nc", config.seed)
     model_path = it0 / "model" / "best.pt"
     if not model_path.exists() or not (it0 / "model" / "done").exists():
@@ -142,9 +187,11 @@ def run_curriculum(
         (it0 / "model" / "done").write_text("ok")
     iterations: list[dict[str, Any]] = list(state["iterations"])
     prev_stats: tuple[float, float] | None = None
+    prev_miss: np.ndarray | None = None
     if iterations:
         last = iterations[-1]
         prev_stats = (last["mean_km"], last["std_km"])
+        prev_miss = _load_miss(out / f"iter-{last['iteration']:02d}")
         model_path = Path(last["model"]) if last.get("model") else model_path
         if state["converged"]:
             return CurriculumResult(out, Path(state["final_model"]), iterations, True)
@@ -155,12 +202,14 @@ def run_curriculum(
         it = out / name
         it.mkdir(exist_ok=True)
         log(f"curriculum: iteration {k}, campaign with the LSTM of iteration {k - 1}")
-        camp = campaign(f"{name}/campaign", "lstm", config.seed + k,
+        camp = campaign(f"{name}/campaign", "lstm", config.campaign_seed(k),
                         {"checkpoint": str(model_path)})
         summary = json.loads((camp / "summary.json").read_text())
         with xr.open_dataset(camp / "cases.nc", engine="h5netcdf") as f:
             signed = np.asarray(f["range_to_go_m"].values, dtype=float)
+            miss = np.asarray(f["miss_m"].values, dtype=float)
         np.save(it / "signed_range_to_go_m.npy", signed)
+        np.save(it / "miss_m.npy", miss)
         mean, std = float(summary["mean_km"]), float(summary["std_km"])
         record: dict[str, Any] = {"iteration": k, "mean_km": mean, "std_km": std,
                                   "p99_km": summary["p99_km"],
@@ -170,11 +219,20 @@ def run_curriculum(
             dm = _relative_change(prev_stats[0], mean)
             dsd = _relative_change(prev_stats[1], std)
             record.update(delta_mean=dm, delta_std=dsd)
+            if config.common_draws and prev_miss is not None and prev_miss.shape == miss.shape:
+                pc = paired_change(prev_miss, miss, seed=k)
+                record.update(se_delta_mean=pc["se_delta_mean"],
+                              se_delta_std=pc["se_delta_std"], paired=True)
             if dm <= config.tolerance and dsd <= config.tolerance and k >= config.min_iterations:
                 converged = True
-        log(f"curriculum: iteration {k}: mean {mean:.3f} km, std {std:.3f} km"
-            + (f" (changes {record['delta_mean']:.1%}, {record['delta_std']:.1%})"
-               if "delta_mean" in record else ""))
+        change = ""
+        if "se_delta_mean" in record:
+            change = (f" (changes {record['delta_mean']:.1%} +- {record['se_delta_mean']:.1%}, "
+                      f"{record['delta_std']:.1%} +- {record['se_delta_std']:.1%} on the same "
+                      "draws)")
+        elif "delta_mean" in record:
+            change = f" (changes {record['delta_mean']:.1%}, {record['delta_std']:.1%})"
+        log(f"curriculum: iteration {k}: mean {mean:.3f} km, std {std:.3f} km{change}")
         if converged or k == config.max_iterations:
             record["model"] = str(model_path)
             iterations.append(record)
@@ -182,7 +240,7 @@ def run_curriculum(
                          final_model=str(model_path))
             write_json_atomic(state_path, state)
             break
-        ds = open_dataset(_dataset_for(camp, it / "dataset.nc", config.seed + k))
+        ds = open_dataset(_dataset_for(camp, it / "dataset.nc", config.campaign_seed(k)))
         if config.keep_previous:
             prev_ds = open_dataset(out / f"iter-{k - 1:02d}" / "dataset.nc")
             ds = xr.concat([prev_ds, ds], dim="case", join="outer")
@@ -197,7 +255,7 @@ def run_curriculum(
         model_path = it / "model" / "best.pt"
         record["model"] = str(model_path)
         iterations.append(record)
-        prev_stats = (mean, std)
+        prev_stats, prev_miss = (mean, std), miss
         state.update(iterations=iterations)
         write_json_atomic(state_path, state)
     return CurriculumResult(out, Path(state["final_model"] or model_path), iterations, converged)
