@@ -267,3 +267,35 @@ def test_environment_json_beside_campaign_and_flight(tiny_campaign: Path, tmp_pa
                               "--json"])
     assert res.exit_code == 0, res.stderr
     assert "command" in json.loads((tmp_path / "f" / "environment.json").read_text())
+
+
+def test_a_campaign_stored_before_the_edl_quantities_resumes(tmp_path: Path) -> None:
+    """A campaign written before this change (config without vehicle.nose_radius, shards
+    without the EDL variables and the case coordinate) resumes: the stored config is read
+    with the default nose radius, the old shard's cases get NaN EDL values, the new ones
+    real values, and cases.nc has the case coordinate."""
+    from rhoguide.campaign import storage
+
+    out = tmp_path / "old"
+    args = ["campaign", "--estimator", "oracle", "--cases", "2", "--chunk-size", "1",
+            "--backend", "serial", "--no-progress", "--json", "--out", str(out)]
+    assert runner.invoke(app, args).exit_code == 0
+    config = json.loads((out / "config.json").read_text())
+    del config["vehicle"]["nose_radius"]
+    storage.write_config(out, config)
+    shard = storage.shard_path(out, 0)
+    with xr.open_dataset(shard, engine="h5netcdf") as f:
+        old = f.load()
+    old = old.drop_vars(["case", "peak_heat_rate_w_m2", "heat_load_j_m2", "final_mach",
+                         "peak_dynamic_pressure_pa", "final_dynamic_pressure_pa"])
+    old.attrs[storage.SHARD_HASH_ATTR] = storage.config_hash(config)
+    shard.unlink()
+    old.to_netcdf(shard, engine="h5netcdf")
+    storage.shard_path(out, 1).unlink()
+    (out / "cases.nc").unlink()
+    res = runner.invoke(app, [*args, "--resume"])
+    assert res.exit_code == 0, (res.stdout, res.stderr)
+    with xr.open_dataset(out / "cases.nc", engine="h5netcdf") as ds:
+        assert list(ds["case"].values) == [0, 1]
+        heat = ds["peak_heat_rate_w_m2"].values
+    assert np.isnan(heat[0]) and heat[1] > 0.0

@@ -161,7 +161,14 @@ def read_config(out_dir: Path) -> dict[str, Any] | None:
     p = Path(out_dir) / CONFIG_FILE
     if not p.exists():
         return None
-    return json.loads(p.read_text())
+    try:
+        obj = json.loads(p.read_text())
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ConfigError(f"{p} is not valid JSON ({exc}): restore it from the campaign's "
+                          "shards' config, or use a new --out directory") from None
+    if not isinstance(obj, dict):
+        raise ConfigError(f"{p} holds a JSON {type(obj).__name__}, not a campaign config")
+    return obj
 
 
 def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
@@ -350,11 +357,14 @@ def merge(out_dir: Path, summarize: Callable[[xr.Dataset], Mapping[str, Any]] | 
     chunks = sorted(finished_chunks(out_dir))
     if not chunks:
         raise FileNotFoundError(f"no shards under {out_dir / SHARD_DIR}")
-    parts = [_load(shard_path(out_dir, c)) for c in chunks]
+    # the case coordinate is rebuilt below: shards written before it existed mix with new ones
+    parts = [_load(shard_path(out_dir, c)).drop_vars("case", errors="ignore") for c in chunks]
     # join="outer" pads the step dimension of recorded features with NaN across chunks.
     ds = xr.concat(parts, dim="case", join="outer", combine_attrs="override",
                    data_vars="minimal", coords="minimal", compat="override")
     ds = ds.sortby("case_index")
+    ds = ds.assign_coords(case=("case", ds["case_index"].values,
+                                {"long_name": "case index within the campaign", "units": "1"}))
     idx = ds["case_index"].values
     if len(np.unique(idx)) != len(idx):
         raise RuntimeError(f"duplicate case indices in {out_dir / SHARD_DIR}")
