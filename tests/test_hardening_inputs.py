@@ -25,3 +25,77 @@ def test_dispersion_specs_that_were_silently_reinterpreted(spec, match):
 def test_single_values_still_parse():
     s = parse_dispersions("uniform:dust=0.5..1,wave=2,rpscale=1")
     assert s.rpscale == 1.0 and s.wave_offset == (2.0, 2.0)
+
+
+# -- files that are not what they claim to be ---------------------------------------------------
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    from rhoguide.learning.model import DensityLSTM, save_checkpoint
+
+    d = tmp_path_factory.mktemp("ckpt")
+    return save_checkpoint(d / "best.pt", DensityLSTM(hidden=4, layers=1))
+
+
+def _bad_files(tmp_path, checkpoint):
+    import torch
+
+    text = tmp_path / "text.pt"
+    text.write_text("hello\n")
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(checkpoint.read_bytes()[: checkpoint.stat().st_size // 3])
+    other = tmp_path / "linear.pt"
+    torch.save(torch.nn.Linear(3, 2).state_dict(), other)
+    return {"a text file": text, "a truncated checkpoint": cut, "an unrelated torch model": other,
+            "a folder": tmp_path}
+
+
+def test_bad_checkpoints_raise_config_errors(tmp_path, checkpoint):
+    from rhoguide.learning.model import load_checkpoint
+
+    for what, path in _bad_files(tmp_path, checkpoint).items():
+        with pytest.raises(ConfigError, match=str(path)):
+            load_checkpoint(path)
+        assert what  # each kind named in the parametrisation above
+
+
+def test_bad_checkpoints_in_the_cli_end_in_one_line(tmp_path, checkpoint):
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+
+    ds = tmp_path / "none.nc"
+    for path in _bad_files(tmp_path, checkpoint).values():
+        r = CliRunner().invoke(app, ["evaluate-density", "--model", str(path), "--dataset",
+                                     str(ds)])
+        assert r.exit_code == 2, r.output
+        assert "Traceback" not in r.output and r.output.startswith("error: ")
+
+
+def test_training_data_that_is_not_a_data_set(tmp_path):
+    import numpy as np
+    import xarray as xr
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+
+    cases = tmp_path / "cases.nc"
+    xr.Dataset({"miss_m": ("case", np.ones(3))}).to_netcdf(cases, engine="h5netcdf")
+    text = tmp_path / "text.nc"
+    text.write_text("not netcdf\n")
+    for path, msg in ((cases, "per-case results"), (text, "cannot be read"),
+                      (tmp_path / "none.nc", "no such file"), (tmp_path, "is a folder")):
+        r = CliRunner().invoke(app, ["train", "--dataset", str(path), "--out",
+                                     str(tmp_path / "run"), "--no-progress"])
+        assert r.exit_code == 2 and msg in r.output, r.output
+    assert not (tmp_path / "run" / "last.pt").exists()
+
+
+def test_malformed_campaign_config_json(tmp_path):
+    from rhoguide.campaign import storage
+
+    (tmp_path / "config.json").write_text('{"estimator": "exponential", "cases": ')
+    with pytest.raises(ConfigError, match="not valid JSON"):
+        storage.read_config(tmp_path)
+    (tmp_path / "config.json").write_text("[1, 2]")
+    with pytest.raises(ConfigError, match="not a campaign config"):
+        storage.read_config(tmp_path)

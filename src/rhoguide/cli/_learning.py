@@ -15,6 +15,31 @@ from rhoguide.cli._common import emit_json, friendly_errors
 from rhoguide.errors import ConfigError
 
 
+def _open_data(path: Path, what: str = "--dataset"):
+    """Open a training data set for a command, or raise ConfigError saying what it is not."""
+    from rhoguide.learning.dataset import open_dataset
+
+    if not path.exists():
+        raise FileNotFoundError(f"{what} {path}: no such file")
+    if path.is_dir():
+        raise ConfigError(f"{what} {path} is a folder, not a data set file (e.g. "
+                          f"{path}/dataset.nc from `rhoguide dataset`)")
+    try:
+        ds = open_dataset(path)
+    except Exception as exc:  # netCDF/HDF5 errors of a file that is not a data set
+        raise ConfigError(f"{what} {path} cannot be read as a netCDF data set "
+                          f"({type(exc).__name__}: {str(exc)[:160]})") from None
+    missing = [v for v in ("features", "eta", "length") if v not in ds]
+    if missing and "miss_m" in ds:
+        raise ConfigError(f"{what} {path} is a campaign's per-case results, not a training data "
+                          "set: build one with `rhoguide dataset --from-campaign DIR` from a "
+                          "campaign run with --save-dataset")
+    if missing:
+        raise ConfigError(f"{what} {path} is not a rhoguide training data set (no "
+                          f"{', '.join(missing)})")
+    return ds
+
+
 @app.command("dataset")
 @friendly_errors
 def dataset_cmd(
@@ -32,7 +57,11 @@ def dataset_cmd(
     cases_path = from_campaign / "cases.nc"
     if not cases_path.exists():
         raise FileNotFoundError(f"{cases_path} (the campaign's merged per-case file)")
-    cases = open_dataset(cases_path)
+    try:
+        cases = open_dataset(cases_path)
+    except Exception as exc:  # netCDF/HDF5 errors of a damaged file
+        raise ConfigError(f"{cases_path} cannot be read as a netCDF file "
+                          f"({type(exc).__name__}: {str(exc)[:160]})") from None
     try:
         ds = build_dataset(cases, noise=noise, seed=seed)
     except ValueError as exc:
@@ -98,7 +127,8 @@ def train_cmd(
             from rhoguide.learning.model import load_checkpoint
 
             init, _ = load_checkpoint(init_model)
-        result = train(dataset, cfg, out, resume=resume, progress=progress, init_model=init)
+        result = train(_open_data(dataset), cfg, out, resume=resume, progress=progress,
+                       init_model=init)
         from rhoguide._environment import write_environment
 
         write_environment(Path(out) / "environment.json")
@@ -124,14 +154,13 @@ def evaluate_density_cmd(
     """Mean percent density error per altitude at guidance start and at the last step."""
     import numpy as np
 
-    from rhoguide.learning.dataset import open_dataset
     from rhoguide.learning.evaluate import evaluate_density
     from rhoguide.learning.model import load_checkpoint
 
     if subset not in ("auto", "test", "all"):
         raise ConfigError(f"--subset = {subset!r}: allowed auto, test, all")
     net, meta = load_checkpoint(model)
-    ds = open_dataset(dataset)
+    ds = _open_data(dataset)
     sp = meta.get("split") or {}
     same = bool(sp.get("dataset_id")) and sp.get("dataset_id") == ds.attrs.get("dataset_id")
     cases = None

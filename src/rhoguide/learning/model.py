@@ -368,11 +368,25 @@ def load_checkpoint(
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"LSTM checkpoint not found: {path}")
-    obj = torch.load(path, map_location=map_location, weights_only=True)
+    from rhoguide.errors import ConfigError
+
+    if path.is_dir():
+        raise ConfigError(f"{path} is a folder, not an LSTM checkpoint (e.g. {path}/best.pt)")
+    try:
+        obj = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # pickle, zip and EOF errors of a file that is not a checkpoint
+        raise ConfigError(f"{path} cannot be read as a torch checkpoint ({type(exc).__name__}: "
+                          f"{str(exc).splitlines()[0][:160] if str(exc) else ''}); truncated "
+                          "or not a checkpoint") from None
     if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a rhoguide density-LSTM checkpoint")
-    model = DensityLSTM(**obj["model_config"])
-    model.load_state_dict(obj["state_dict"])
+        raise ConfigError(f"{path} is not a rhoguide density-LSTM checkpoint (a torch file of "
+                          "something else)")
+    try:
+        model = DensityLSTM(**obj["model_config"])
+        model.load_state_dict(obj["state_dict"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise ConfigError(f"{path}: a damaged rhoguide checkpoint ({type(exc).__name__}: "
+                          f"{str(exc)[:160]})") from None
     model.to(map_location)
     model.eval()
     meta = {k: v for k, v in obj.items() if k != "state_dict"}
