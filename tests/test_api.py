@@ -164,3 +164,27 @@ def test_custom_estimator_example_without_main_guard(tmp_path: Path) -> None:
     assert proc.stdout.count("top level ran") == 1  # printed by this process only
     # measured: 20 of 20 landed, mean 0.72 km (as examples/custom_estimator.py)
     assert "landed 20 of 20" in proc.stdout
+
+
+def test_estimators_from_entry_points_and_module_specs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The entry-point group ``rhoguide.estimators`` and ``MODULE:ATTR`` specs, found by name
+    in any process (no registration needed)."""
+    from rhoguide.estimators import ExponentialEstimator, registry
+
+    class FromPlugin(ExponentialEstimator):
+        name = "from-plugin"
+
+    class EntryPoint:
+        def load(self):
+            return FromPlugin
+
+    monkeypatch.setattr(registry, "_entry_points", lambda: {"from-plugin": EntryPoint()})
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    assert "from-plugin" in registry.available()
+    assert isinstance(registry.make_estimator("from-plugin"), FromPlugin)
+    spec = "rhoguide.estimators.classical:FadingMemoryEstimator"
+    assert registry.make_estimator(spec, beta=0.5).beta == 0.5
+    with pytest.raises(ConfigError, match="no callable"):
+        registry.make_estimator("rhoguide.estimators.classical:Nope")
+    with pytest.raises(ConfigError, match="no file"):
+        registry.make_estimator("missing_file.py:Nope")

@@ -353,13 +353,13 @@ def flight_figure(traj: xr.Dataset) -> Figure:
     if "heat_rate_w_m2" in traj:
         ax[1, 1].plot(t, np.asarray(traj["heat_rate_w_m2"].values, dtype=float) * 1e-4,
                       color="tab:red", label="heat rate")
-        ax[1, 1].set(xlabel="time (s)", ylabel="stagnation heat rate (W/cm²)",
-                     title="Heating and dynamic pressure")
+        ax[1, 1].set(xlabel="time (s)", title="Heating and dynamic pressure")
+        ax[1, 1].set_ylabel("stagnation heat rate (W/cm²)", color="tab:red")
         if "dynamic_pressure_pa" in traj:
             q = ax[1, 1].twinx()
             q.plot(t, np.asarray(traj["dynamic_pressure_pa"].values, dtype=float) / 1e3,
                    color="tab:blue", label="dynamic pressure")
-            q.set_ylabel("dynamic pressure (kPa)")
+            q.set_ylabel("dynamic pressure (kPa)", color="tab:blue")
     for a in ax.flat:
         a.grid(True, alpha=0.3)
     return fig
