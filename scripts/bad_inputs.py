@@ -3,8 +3,9 @@
 Every input is tried as a new user would: a ``rhoguide`` subprocess in a scratch folder. For
 each one the table gives the exit code, the last line the command printed on stderr, and a
 verdict: ``ok`` (non-zero exit, one-line message, no traceback, earlier results untouched),
-``TRACEBACK``, ``ACCEPTED`` (exit 0 for an input that must be refused) or ``LOST`` (a file that
-existed before the command was changed by it).
+``TRACEBACK``, ``ACCEPTED`` (exit 0 for an input that must be refused), ``LOST`` (a file that
+existed before the command was changed by it) or ``LEFT BEHIND`` (a failed command left a file,
+such as a config.json that would refuse the rerun).
 
     .venv/bin/python scripts/bad_inputs.py [--out docs/hardening-table.md] [-k SUBSTRING]
 
@@ -45,6 +46,7 @@ class Case:
     keep: tuple[str, ...] = ()
     needs_gram: bool = False
     needs_user: bool = False
+    absent: tuple[str, ...] = ()  # files (relative to tmp) the failed command must not leave
     result: dict = field(default_factory=dict)
 
 
@@ -126,6 +128,11 @@ def _copy_camp(name: str, then: Callable[[Path], None] = lambda d: None):
     return setup
 
 
+def _plain_campaign(tmp: Path) -> None:
+    _run(["campaign", "--estimator", "exponential", "--cases", "1", "--backend", "serial",
+          "--out", str(tmp / "c_plain"), "--no-progress"], tmp)
+
+
 def _corrupt_shard(d: Path) -> None:
     shard = sorted((d / "shards").iterdir())[0]
     shard.write_bytes(shard.read_bytes()[:100])
@@ -181,8 +188,8 @@ def cases() -> list[Case]:
     gram = "gram:TMP/"
     return [
         # GRAM truth sources
-        C("gram", "empty GRAM file", _campaign("--dispersions", gram + "empty.txt"),
-          _write("empty.txt", "")),
+        C("gram", "empty GRAM file", _campaign("--dispersions", gram + "empty.txt", out="c_e"),
+          _write("empty.txt", ""), absent=("c_e/config.json",)),
         C("gram", "GRAM file with the wrong columns", _campaign("--dispersions", gram + "cols.txt"),
           _write("cols.txt", "# a b c\n1 2 3\n4 5 6\n")),
         C("gram", "binary GRAM file", _campaign("--dispersions", gram + "bin.txt"),
@@ -227,7 +234,8 @@ def cases() -> list[Case]:
         C("options", "--scheduler without --backend dask",
           _campaign("--scheduler", "tcp://127.0.0.1:1")),
         C("options", "unreachable Dask scheduler",
-          _campaign("--backend", "dask", "--scheduler", "tcp://127.0.0.1:9", out="c_dask")),
+          _campaign("--backend", "dask", "--scheduler", "tcp://127.0.0.1:9", out="c_dask"),
+          absent=("c_dask/config.json",)),
         C("options", "bad --deploy-box", _campaign("--deploy-box", "mach=2..1")),
         C("options", "unknown --deploy-box key", _campaign("--deploy-box", "color=1..2")),
         C("options", "fly --case -1", _fly("--seed", "0", "--case", "-1")),
@@ -272,7 +280,8 @@ def cases() -> list[Case]:
           keep=("run/last.pt", "run/best.pt")),
         C("train", "--resume with other options", _cmd(
             "train", "--dataset", "TMP/ds.nc", "--out", "TMP/run", "--resume", "--seed", "3",
-            "--no-progress"), keep=("run/last.pt", "run/best.pt")),
+            "--n-train", "24", "--n-val", "8", "--no-progress"),
+          keep=("run/last.pt", "run/best.pt")),
         C("train", "--resume with best.pt but no last.pt", _cmd(
             "train", "--dataset", "TMP/ds.nc", "--out", "TMP/run_b", "--resume",
             "--no-progress"), _only_best, keep=("run_b/best.pt",)),
@@ -283,8 +292,7 @@ def cases() -> list[Case]:
             "train", "--dataset", "TMP/ds.nc", "--init-model", "TMP/text.pt", "--out", "TMP/t5"),
           _write("text.pt", "hello\n")),
         C("train", "dataset from a campaign without --save-dataset",
-          _cmd("dataset", "--from-campaign", "TMP/c_plain"),
-          _copy_camp("c_plain", lambda d: None)),
+          _cmd("dataset", "--from-campaign", "TMP/c_plain"), _plain_campaign),
         C("train", "dataset --from-campaign with no cases.nc",
           _cmd("dataset", "--from-campaign", "TMP/emptydir2"),
           lambda tmp: (tmp / "emptydir2").mkdir()),
@@ -322,12 +330,15 @@ def _digest(p: Path) -> str | None:
     return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
 
 
-def verdict(c: Case, proc: subprocess.CompletedProcess, before: dict, after: dict) -> str:
+def verdict(c: Case, proc: subprocess.CompletedProcess, before: dict, after: dict,
+            tmp: Path) -> str:
     text = proc.stdout + proc.stderr
     if "Traceback (most recent call last)" in text:
         return "TRACEBACK"
     if any(before[k] != after[k] for k in before):
         return "LOST"
+    if any((tmp / a).exists() for a in c.absent):
+        return "LEFT BEHIND"
     if proc.returncode == 0:
         return "ACCEPTED"
     return "ok"
@@ -371,7 +382,7 @@ def main() -> int:
                 print(f"{i:3d} TIMEOUT   {c.what}", flush=True)
                 continue
             after = {k: _digest(tmp / k) for k in c.keep}
-            v = verdict(c, proc, before, after)
+            v = verdict(c, proc, before, after, tmp)
             rows.append((i, c, proc.returncode, v, last_line(proc)))
             print(f"{i:3d} {v:9s} rc={proc.returncode:<4} {c.what}: {last_line(proc)}",
                   flush=True)

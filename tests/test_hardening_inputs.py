@@ -99,3 +99,47 @@ def test_malformed_campaign_config_json(tmp_path):
     (tmp_path / "config.json").write_text("[1, 2]")
     with pytest.raises(ConfigError, match="not a campaign config"):
         storage.read_config(tmp_path)
+
+
+def test_gram_rows_out_of_order_are_not_silent(tmp_path):
+    import warnings
+
+    from test_marsgram_loader import _rows, _write
+
+    from rhoguide.atmosphere.marsgram import MarsGramWarning, load_marsgram
+
+    rows = _rows(3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an ordered file loads without a word
+        load_marsgram(_write(tmp_path / "LATok.txt", rows))
+    i = 36 + 20  # profile 1, two levels swapped
+    rows[[i, i + 1]] = rows[[i + 1, i]]
+    with pytest.warns(MarsGramWarning, match="1 profile.*profile 1 at data row 58"):
+        got = load_marsgram(_write(tmp_path / "LATswap.txt", rows))
+    assert len(got) == 3
+
+
+@pytest.mark.parametrize(("argv", "msg"), [
+    (["campaign", "--estimator", "exponential", "--cases", "1000000000"], "at most"),
+    (["curriculum", "--device", "tpu"], "--device = 'tpu'"),
+    (["reproduce", "--device", "tpu"], "--device = 'tpu'"),
+])
+def test_options_refused_before_any_work(argv, msg, tmp_path):
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+
+    r = CliRunner().invoke(app, [*argv, "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2 and msg in r.output, r.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_compare_a_corrupt_cases_file(tmp_path):
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "cases.nc").write_bytes(b"\x89HDF\r\n")
+    r = CliRunner().invoke(app, ["compare", str(tmp_path / "c"), "--out", str(tmp_path / "r")])
+    assert r.exit_code == 2 and "cannot be read" in r.output, r.output

@@ -70,6 +70,26 @@ END_FIT_POINTS = 6
 _CSV_NAME = re.compile(r"(?:^|/)out(\d+)\.csv$")
 
 
+class MarsGramWarning(UserWarning):
+    """A MarsGRAM file that loads but is not as GRAM writes it (rows out of altitude order)."""
+
+
+def _warn_out_of_order(source: object, h: np.ndarray, bounds: Sequence[tuple[int, int]]) -> None:
+    """Warn (naming the file, the number of profiles and the first row) when altitudes inside
+    a profile do not increase: GRAM writes them in order, so such a file was edited or
+    damaged; ``profile_table`` sorts the rows and drops repeated levels."""
+    bad = [(k, a + int(np.nonzero(np.diff(h[a:b]) <= 0)[0][0]) + 1)
+           for k, (a, b) in enumerate(bounds) if np.any(np.diff(h[a:b]) <= 0)]
+    if bad:
+        import warnings
+
+        k, row = bad[0]
+        warnings.warn(MarsGramWarning(
+            f"{source}: altitudes do not increase in {len(bad)} profile(s), first in profile "
+            f"{k} at data row {row + 1} ({h[row]:g} km after {h[row - 1]:g} km): the rows are "
+            "sorted by altitude and repeated levels dropped; check the file"), stacklevel=3)
+
+
 def _resample_log(h: np.ndarray, values: np.ndarray, grid_h: np.ndarray) -> np.ndarray:
     """PCHIP in ln(values) inside [h0, h1], linear ln extrapolation with fitted end slopes."""
     y = np.log(values)
@@ -248,6 +268,7 @@ class LatProfiles(MarsGramProfiles):
             )
         _check_positive(source, col, starts, ("DENSTOT", "DENSAV", "DENSHI"))
         self._bounds = list(zip(starts[:-1].tolist(), starts[1:].tolist(), strict=True))
+        _warn_out_of_order(source, h, self._bounds)
         self._col = col
 
     def __len__(self) -> int:

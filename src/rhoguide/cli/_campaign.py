@@ -14,6 +14,9 @@ from rhoguide.cli import app
 from rhoguide.cli._common import BackendChoice, Lateral, emit_json, friendly_errors, parse_gamma0
 from rhoguide.errors import ConfigError
 
+#: Largest --cases accepted (days of computing on a workstation; the paper flies 5000).
+MAX_CASES: int = 10_000_000
+
 
 def _check_estimator(name: str) -> None:
     from rhoguide.estimators.registry import factory_for
@@ -70,6 +73,9 @@ def campaign(
 
     if cases < 1:
         raise ConfigError(f"--cases = {cases}: must be an integer >= 1")
+    if cases > MAX_CASES:
+        raise ConfigError(f"--cases = {cases}: at most {MAX_CASES}; split a larger study "
+                          "into campaigns by --seed")
     if chunk_size < 1:
         raise ConfigError(f"--chunk-size = {chunk_size}: must be an integer >= 1")
     if seed < 0:

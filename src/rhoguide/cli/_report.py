@@ -37,8 +37,14 @@ def compare(
         f = d / "cases.nc"
         if not f.exists():
             raise ConfigError(f"{d}: no cases.nc (is it a finished campaign directory?)")
-        with xr.open_dataset(f, engine="h5netcdf") as ds:
-            ds = ds.load()
+        try:
+            with xr.open_dataset(f, engine="h5netcdf") as ds:
+                ds = ds.load()
+        except Exception as exc:  # netCDF/HDF5 errors of a damaged or foreign file
+            raise ConfigError(f"{f} cannot be read as a campaign's cases.nc "
+                              f"({type(exc).__name__}: {str(exc)[:160]})") from None
+        if "miss_m" not in ds:
+            raise ConfigError(f"{f} holds no miss_m: not a campaign's per-case results")
         name = str(ds.attrs.get("estimator") or json.loads(
             (d / "config.json").read_text()).get("estimator", d.name))
         key, k = name, 2

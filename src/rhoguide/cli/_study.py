@@ -14,9 +14,11 @@ from rhoguide.errors import ConfigError
 _BACKENDS = ("local", "dask", "serial")
 
 
-def _check_backend(backend: str) -> None:
+def _check_backend(backend: str, device: str = "auto") -> None:
     if backend not in _BACKENDS:
         raise ConfigError(f"--backend = {backend!r}: allowed {', '.join(_BACKENDS)}")
+    if device not in ("auto", "cpu", "cuda"):
+        raise ConfigError(f"--device = {device!r}: allowed auto, cpu, cuda")
 
 
 @app.command()
@@ -38,7 +40,7 @@ def curriculum(
     from rhoguide.learning.curriculum import run_curriculum
     from rhoguide.reproduce import get_study_preset
 
-    _check_backend(backend)
+    _check_backend(backend, device)
     p = get_study_preset(preset)
     cfg = replace(p.curriculum, lateral=parse_lateral(lateral),
                   train=replace(p.curriculum.train, device=device))
@@ -71,7 +73,7 @@ def reproduce(
     from rhoguide.reproduce import get_study_preset
     from rhoguide.reproduce import reproduce as run
 
-    _check_backend(backend)
+    _check_backend(backend, device)
     study = replace(get_study_preset(preset), lateral=parse_lateral(lateral))
     res = run(study, out, workers=workers, backend=backend,
               scheduler=scheduler, resume=resume, device=device, log=typer.echo,
