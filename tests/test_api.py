@@ -80,7 +80,7 @@ def test_small_campaign_summary_equals_the_cli_json(tmp_path: Path) -> None:
     loaded = rhoguide.load_campaign(tmp_path / "cli")
     assert loaded.summary() == cli
     assert list(loaded.cases["case"].values) == [0, 1, 2]
-    assert "Oracle" in loaded.table() or "oracle" in loaded.table()
+    assert "oracle" in loaded.table().lower() and "peak heat rate" in loaded.table()
     assert loaded.plot().axes
 
 

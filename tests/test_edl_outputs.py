@@ -134,6 +134,17 @@ def test_campaign_edl_statistics_and_deploy_box_by_hand() -> None:
     assert rhoguide.evaluation.Summary.from_dict(d).edl == s.edl
 
 
+def test_edl_table_by_hand() -> None:
+    from rhoguide.evaluation.tables import edl_table
+
+    s = summarize(_synthetic(), deploy_box=DeployBox.parse("mach=1.1..2.2"))
+    table = edl_table({"lstm": s})
+    assert "peak heat rate (W/cm²), mean / max" in table
+    assert "| 2.50 / 4.00 |" in table  # 1, 3, 2, 4 W/cm^2
+    assert "1.20 .. 3.00" in table and "| 2 / 4 |" in table  # Mach range; cases 0, 1 inside
+    assert edl_table({"old": rhoguide.evaluation.Summary(1, 1, 0, 1, 1, 1, 1)}) == ""
+
+
 @pytest.mark.parametrize("text", ["mach=2..1", "speed=1..2", "mach=a..b", "", "mach=3"])
 def test_deploy_box_rejects_bad_text(text: str) -> None:
     with pytest.raises(ConfigError, match="deploy.box"):

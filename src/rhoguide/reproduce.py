@@ -255,7 +255,7 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
     from rhoguide.evaluation import figures, paper
     from rhoguide.evaluation.report import ReportSection, environment_info, write_report
     from rhoguide.evaluation.stats import summarize
-    from rhoguide.evaluation.tables import comparison_table, write_table_csv
+    from rhoguide.evaluation.tables import comparison_table, edl_table, write_table_csv
     from rhoguide.mission import Mission
 
     fig_dir = out / "figures"
@@ -334,7 +334,8 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
             f"Comparison, {tag} measurements ({'Table 9, Figs. 10-11' if noise else 'Table 7, Figs. 8-9'})",  # noqa: E501
             f"{preset.compare_cases} cases per estimator on the same draws (seed "
             f"{preset.compare_seed}). Statistics of the terminal range-to-go magnitude.",
-            table_md=comparison_table(summaries, ptab), figures=[fs, fh]))
+            table_md=comparison_table(summaries, ptab) + "\n" + edl_table(summaries),
+            figures=[fs, fh]))
     gen = out / "generalize" / "generalize.json"
     if gen.exists():
         from rhoguide.generalize import load_generalize, markdown_table

@@ -65,10 +65,13 @@ class CampaignResult:
         return Summary.from_dict(self.stored)
 
     def table(self) -> str:
-        """A Markdown table of the miss statistics (``evaluation.comparison_table``)."""
-        from rhoguide.evaluation.tables import comparison_table
+        """Markdown tables: the miss statistics (``evaluation.comparison_table``) and the EDL
+        quantities (``evaluation.tables.edl_table``)."""
+        from rhoguide.evaluation.tables import comparison_table, edl_table
 
-        return comparison_table({self.config.estimator: self.statistics()})
+        summaries = {self.config.estimator: self.statistics()}
+        edl = edl_table(summaries)
+        return comparison_table(summaries) + ("\n" + edl if edl else "")
 
     def plot(self, path: str | os.PathLike[str] | None = None) -> Figure:
         """The miss scatter of the landed cases (``evaluation.figures.miss_scatter_figure``);

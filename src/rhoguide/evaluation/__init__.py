@@ -45,7 +45,7 @@ from rhoguide.evaluation.stats import (
     summarize,
     summarize_all,
 )
-from rhoguide.evaluation.tables import comparison_table, write_table_csv
+from rhoguide.evaluation.tables import comparison_table, edl_table, write_table_csv
 
 __all__ = [
     "EDL_FIELDS",
@@ -60,6 +60,7 @@ __all__ = [
     "comparison_table",
     "curriculum_converged",
     "edl_statistics",
+    "edl_table",
     "environment_info",
     "exponential_density",
     "implausible",

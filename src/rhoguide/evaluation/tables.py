@@ -81,6 +81,54 @@ def comparison_table(
     return "\n".join(lines) + "\n"
 
 
+#: Columns of :func:`edl_table`: Summary.edl key -> header.
+_EDL_COLUMNS = {
+    "peak_heat_rate_w_cm2": "peak heat rate (W/cm²)",
+    "heat_load_j_cm2": "heat load (J/cm²)",
+    "peak_dynamic_pressure_pa": "peak dynamic pressure (kPa)",
+    "peak_load_g": "peak load (g)",
+    "final_mach": "final Mach",
+}
+_EDL_SCALE = {"peak_dynamic_pressure_pa": 1e-3}
+
+
+def edl_table(summaries: Mapping[str, Summary]) -> str:
+    """Markdown table of the EDL quantities, one row per estimator: mean and max over all
+    cases of the peak heat rate, heat load, peak dynamic pressure and peak load, and the
+    final Mach number's range, plus the deploy-box count when one was checked. Empty string
+    when no summary holds EDL statistics (campaigns stored before they existed)."""
+    if not any(s.edl for s in summaries.values()):
+        return ""
+    boxes = any(s.deploy_box is not None for s in summaries.values())
+    header = ["Method", *(f"{h}, mean / max" if k != "final_mach" else f"{h}, min .. max"
+                          for k, h in _EDL_COLUMNS.items())]
+    if boxes:
+        header.append("in deploy box")
+    lines = ["| " + " | ".join(header) + " |",
+             "|" + "|".join([":---"] + [" ---: "] * (len(header) - 1)) + "|"]
+
+    def fmt(x: float | None) -> str:
+        return "n/a" if x is None or not math.isfinite(x) else f"{x:.2f}"
+
+    for name, s in summaries.items():
+        cells = [method_label(name)]
+        for key in _EDL_COLUMNS:
+            st = s.edl.get(key)
+            if st is None:
+                cells.append("")
+                continue
+            f = _EDL_SCALE.get(key, 1.0)
+            if key == "final_mach":
+                cells.append(f"{fmt(st['min'])} .. {fmt(st['max'])}")
+            else:
+                cells.append(f"{fmt(st['mean'] * f)} / {fmt(st['max'] * f)}")
+        if boxes:
+            box = s.deploy_box
+            cells.append(f"{box['inside']} / {s.cases}" if box is not None else "")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def write_table_csv(
     summaries: Mapping[str, Summary],
     path: str | PathLike[str],
