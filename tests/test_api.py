@@ -117,6 +117,15 @@ def test_register_estimator_by_class_instance_and_name() -> None:
     assert rhoguide.fly(estimator=Mine()).miss_km == rhoguide.fly(estimator="exponential").miss_km
     with pytest.raises(ConfigError, match="name"):
         rhoguide.register_estimator(lambda: proto)
+    # a built-in's name is not taken over (it would replace the built-in process-wide)
+    from rhoguide.estimators import FadingMemoryEstimator
+
+    with pytest.raises(ConfigError, match="built-in"):
+        rhoguide.fly(estimator=FadingMemoryEstimator(beta=0.5))
+    with pytest.raises(ConfigError, match="built-in"):
+        rhoguide.register_estimator(Mine, name="oracle")
+    assert make_estimator("fading-memory", beta=0.5).beta == 0.5  # untouched
+    assert rhoguide.fly(estimator=FadingMemoryEstimator).estimator == "fading-memory"
 
 
 def test_examples_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

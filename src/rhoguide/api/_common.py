@@ -92,12 +92,24 @@ def resolve_atmosphere(atmosphere: Any, seed: int | None, case: int,
 
 def estimator_name(estimator: Any, model: Any = None) -> str:
     """Register an Estimator instance or subclass (under its ``name``) and return the name;
-    check a name. ``model`` is for the ``lstm`` estimator only."""
+    check a name. ``model`` is for the ``lstm`` estimator only.
+
+    A class that is already registered under its name (a built-in one passed as a class)
+    is used by name. An instance or another class must not take a built-in name: its
+    registration would replace the built-in for the rest of the process."""
     from rhoguide.estimators.base import Estimator
-    from rhoguide.estimators.registry import factory_for
+    from rhoguide.estimators.registry import factory_for, is_builtin
 
     if isinstance(estimator, Estimator) or (isinstance(estimator, type)
                                             and issubclass(estimator, Estimator)):
+        cls = estimator if isinstance(estimator, type) else type(estimator)
+        name = getattr(cls, "name", None)
+        if isinstance(name, str) and is_builtin(name):
+            if estimator is factory_for(name):
+                return _check_model(name, model)
+            raise ConfigError(
+                f"estimator {cls.__name__} carries the built-in name {name!r}: give the class "
+                f"its own `name`, or pass estimator={name!r} with estimator_options")
         name = register_estimator(estimator)
     elif isinstance(estimator, str):
         name = estimator
@@ -105,6 +117,10 @@ def estimator_name(estimator: Any, model: Any = None) -> str:
     else:
         raise ConfigError(f"estimator = {estimator!r}: give a name, an Estimator instance or "
                           "an Estimator subclass")
+    return _check_model(name, model)
+
+
+def _check_model(name: str, model: Any) -> str:
     if model is not None and name != "lstm":
         raise ConfigError(f"model = {str(model)!r} is for estimator 'lstm' only (estimator is "
                           f"{name!r})")
@@ -118,7 +134,8 @@ def register_estimator(estimator: Any, name: str | None = None) -> str:
     ``estimator``: an :class:`~rhoguide.estimators.base.Estimator` subclass (built with the
     estimator options of each flight), an instance (each flight or chunk gets a deep copy),
     or a factory callable returning an Estimator (then ``name`` is required). ``name``
-    defaults to the class's ``name`` attribute. The CLI finds estimators of installed
+    defaults to the class's ``name`` attribute and must not be a built-in estimator's.
+    The CLI finds estimators of installed
     packages through the entry-point group ``rhoguide.estimators``, or a ``FILE.py:CLASS``
     spec given as ``--estimator``.
     """
@@ -139,6 +156,11 @@ def register_estimator(estimator: Any, name: str | None = None) -> str:
     if not isinstance(name, str) or not name:
         raise ConfigError("register_estimator: give name=..., or a class attribute "
                           "`name: ClassVar[str]` on the Estimator subclass")
+    from rhoguide.estimators.registry import is_builtin
+
+    if is_builtin(name):
+        raise ConfigError(f"register_estimator: {name!r} is a built-in estimator's name; "
+                          "choose another name")
     register(name, factory, runtime=True)
     return name
 

@@ -73,6 +73,12 @@ def available() -> list[str]:
     return sorted(set(_REGISTRY) | set(_PLUGINS) | set(_entry_points()))
 
 
+def is_builtin(name: str) -> bool:
+    """Whether ``name`` is one of rhoguide's own estimators (registered by a rhoguide module,
+    or one of the lazily imported plug-ins), not a user's run-time registration."""
+    return name in _PLUGINS or (name in _REGISTRY and name not in _RUNTIME)
+
+
 def is_spec(name: str) -> bool:
     """Whether ``name`` is a ``module:attr`` or ``file.py:attr`` spec."""
     return ":" in name and not name.startswith(":") and not name.endswith(":")
