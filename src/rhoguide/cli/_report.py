@@ -30,7 +30,7 @@ def compare(
 
     from rhoguide.evaluation import figures, paper
     from rhoguide.evaluation.stats import summarize
-    from rhoguide.evaluation.tables import comparison_table, write_table_csv
+    from rhoguide.evaluation.tables import comparison_table, edl_table, write_table_csv
 
     results: dict[str, xr.Dataset] = {}
     for d in campaigns:
@@ -54,7 +54,7 @@ def compare(
     out.mkdir(parents=True, exist_ok=True)
     summaries = {k: summarize(v) for k, v in results.items()}
     ptab = paper.TABLE9_NOISY if noisy else paper.TABLE7_NOISELESS
-    table = comparison_table(summaries, ptab)
+    table = comparison_table(summaries, ptab) + "\n" + edl_table(summaries)
     (out / "table.md").write_text(table + "\n")
     write_table_csv(summaries, out / "table.csv", paper=ptab)
     paths = [figures.plot_miss_scatter(results, out / "miss_scatter.png"),
