@@ -332,3 +332,42 @@ def test_checkpoint_is_fsynced_before_the_rename(tmp_path, monkeypatch):
                                                                real_replace(a, b))[1])
     save_checkpoint(tmp_path / "last.pt", DensityLSTM(hidden=4, layers=1))
     assert events[:2] == ["fsync", "replace"]
+
+
+# -- item 3, campaigns: every option that changes results changes them ---------------------------
+#: (base overrides, the option changed). Noise is compared on the fading-memory filter: the
+#: exponential model takes no measurements, so noise cannot change its flights (the paper's
+#: Tables 7 and 9 give it the same numbers). Chunking and backends are shown not to change
+#: results in test_campaign; the rotation flag in test_hardening_commands.
+CAMPAIGN_ALTERNATIVES = {
+    "noise": ({"estimator": "fading-memory"}, {"noise": True}),
+    "gamma0": ({}, {"gamma0": -15.0 * np.pi / 180.0}),
+    "dispersions": ({}, {"dispersions": "uniform:dust=0.1..0.9,wave=1..2,rpscale=1"}),
+    "seed": ({}, {"seed": 1}),
+    "estimator": ({}, {"estimator": "fading-memory"}),
+    "lateral": ({}, {"guidance": {"lateral": "predictive"}}),
+}
+
+
+_BASE_MISS: dict[str, float] = {}
+
+
+def _one_case(out, **kw) -> float:
+    from rhoguide.campaign import CampaignConfig, run_campaign
+
+    cfg = CampaignConfig(**{"estimator": "exponential", "cases": 1, "chunk_size": 1, **kw})
+    res = run_campaign(cfg, out, backend="serial", progress=False)
+    return float(res.dataset["miss_m"].values[0])
+
+
+@pytest.mark.parametrize("name", sorted(CAMPAIGN_ALTERNATIVES))
+def test_campaign_option_changes_the_flight(tmp_path, name):
+    """One case flown with one option changed: a different miss (an option lost between the
+    config and the chunk that flies leaves it bit-identical)."""
+    base, change = CAMPAIGN_ALTERNATIVES[name]
+    key = repr(sorted(base.items()))
+    if key not in _BASE_MISS:  # the same base flight serves several options
+        _BASE_MISS[key] = _one_case(tmp_path / "base", **base)
+    a = _BASE_MISS[key]
+    b = _one_case(tmp_path / "alt", **base, **change)
+    assert a != b, f"{name} left the miss at {a} m"
