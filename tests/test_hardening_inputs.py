@@ -143,3 +143,22 @@ def test_compare_a_corrupt_cases_file(tmp_path):
     (tmp_path / "c" / "cases.nc").write_bytes(b"\x89HDF\r\n")
     r = CliRunner().invoke(app, ["compare", str(tmp_path / "c"), "--out", str(tmp_path / "r")])
     assert r.exit_code == 2 and "cannot be read" in r.output, r.output
+
+
+def test_a_campaign_refused_before_any_work_leaves_no_config(tmp_path, monkeypatch):
+    """An executor that refuses to start (an unreachable scheduler) must not leave the
+    config.json that would refuse the corrected rerun without --resume."""
+    import rhoguide.campaign.runner as runner
+    from rhoguide.campaign import CampaignConfig, run_campaign
+
+    def unreachable(*a, **kw):
+        raise ConfigError("--scheduler 'tcp://127.0.0.1:9': cannot connect")
+
+    cfg = CampaignConfig(estimator="exponential", cases=1, chunk_size=1)
+    monkeypatch.setattr(runner, "execute", unreachable)
+    with pytest.raises(ConfigError, match="cannot connect"):
+        run_campaign(cfg, tmp_path / "c", backend="serial", progress=False)
+    assert not (tmp_path / "c" / "config.json").exists()
+    monkeypatch.undo()
+    res = run_campaign(cfg, tmp_path / "c", backend="serial", progress=False)  # no --resume
+    assert res.chunks_run == 1

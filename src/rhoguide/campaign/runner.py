@@ -576,6 +576,7 @@ def run_campaign(
 
         make_estimator(config.estimator, **dict(config.estimator_options))
     with storage.locked(out):  # one writer per directory; a second run is refused
+        fresh = not (out / storage.CONFIG_FILE).exists()
         done = storage.check_out_dir(out, resolved, resume, backfill=_backfill(config))
         stored = storage.read_config(out) or resolved
         digest = storage.config_hash(stored)  # every shard of the campaign carries it
@@ -597,11 +598,17 @@ def run_campaign(
 
         done_cases = sum(min(config.chunk_size, config.cases - c * config.chunk_size)
                          for c in done if c < config.n_chunks)
-        with _workers_skip_main(chunk_fn) if backend != "serial" else nullcontext():
-            execute(tasks, chunk_fn, on_result, backend=backend, workers=workers,
-                    scheduler=scheduler, progress=progress, total_cases=config.cases,
-                    done_cases=done_cases,
-                    resume_hint=f"rerun the same command with --resume (--out {out})")
+        try:
+            with _workers_skip_main(chunk_fn) if backend != "serial" else nullcontext():
+                execute(tasks, chunk_fn, on_result, backend=backend, workers=workers,
+                        scheduler=scheduler, progress=progress, total_cases=config.cases,
+                        done_cases=done_cases,
+                        resume_hint=f"rerun the same command with --resume (--out {out})")
+        except ConfigError:  # refused before any work (e.g. no scheduler): leave no campaign
+            if fresh and not any((out / storage.SHARD_DIR).glob("*.nc")):
+                for name in (storage.CONFIG_FILE, ENVIRONMENT_FILE):
+                    (out / name).unlink(missing_ok=True)
+            raise
         wall = time.perf_counter() - t0
         cases_path = storage.merge(out, summarize=summarize,
                                    extra={**dict(summary_extra or {}),
