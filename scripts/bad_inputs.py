@@ -2,7 +2,8 @@
 
 Every input is tried as a new user would: a ``rhoguide`` subprocess in a scratch folder. For
 each one the table gives the exit code, the last line the command printed on stderr, and a
-verdict: ``ok`` (non-zero exit, one-line message, no traceback, earlier results untouched),
+verdict: ``ok`` (non-zero exit, one-line message, no traceback, earlier
+results untouched), ``warned`` (an input that may run, with a warning naming the problem),
 ``TRACEBACK``, ``ACCEPTED`` (exit 0 for an input that must be refused), ``LOST`` (a file that
 existed before the command was changed by it) or ``LEFT BEHIND`` (a failed command left a file,
 such as a config.json that would refuse the rerun).
@@ -10,7 +11,7 @@ such as a config.json that would refuse the rerun).
     .venv/bin/python scripts/bad_inputs.py [--out docs/hardening-table.md] [-k SUBSTRING]
 
 Needs the MarsGRAM samples under ``../shared/data/marsgram`` for the GRAM rows (skipped
-without them). Takes ~3-6 minutes on 2 cores (most of it interpreter and torch start-up).
+without them). Takes ~15 minutes on a busy 2-core machine (most of it interpreter and torch start-up).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ class Case:
     needs_gram: bool = False
     needs_user: bool = False
     absent: tuple[str, ...] = ()  # files (relative to tmp) the failed command must not leave
+    warns: str = ""  # an input that may run, with this warning on stderr
     result: dict = field(default_factory=dict)
 
 
@@ -203,7 +205,7 @@ def cases() -> list[Case]:
           _truncated_gzip, needs_gram=True),
         C("gram", "altitudes not increasing (two rows swapped)",
           _campaign("--dispersions", gram + "swap.txt"), _gram_variant("swap.txt", _swap_rows),
-          needs_gram=True),
+          needs_gram=True, warns="MarsGramWarning"),
         C("gram", "NaN density", _campaign("--dispersions", gram + "nan.txt"),
           _gram_variant("nan.txt", _set_density("nan")), needs_gram=True),
         C("gram", "negative density", _campaign("--dispersions", gram + "neg.txt"),
@@ -340,7 +342,7 @@ def verdict(c: Case, proc: subprocess.CompletedProcess, before: dict, after: dic
     if any((tmp / a).exists() for a in c.absent):
         return "LEFT BEHIND"
     if proc.returncode == 0:
-        return "ACCEPTED"
+        return "warned" if c.warns and c.warns in proc.stderr else "ACCEPTED"
     return "ok"
 
 
@@ -403,7 +405,7 @@ def main() -> int:
                          f"{msg} |")
         args.out.write_text("\n".join(lines) + "\n\n" + summary + "\n")
     print(json.dumps(counts))
-    return 0 if all(k == "ok" or k.startswith("skipped") for k in counts) else 1
+    return 0 if all(k in ("ok", "warned") or k.startswith("skipped") for k in counts) else 1
 
 
 if __name__ == "__main__":

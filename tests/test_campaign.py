@@ -426,9 +426,12 @@ def test_cli_end_to_end(tmp_path):
     stored = json.loads((out / "config.json").read_text())
     assert stored["gamma0"] == pytest.approx(np.deg2rad(-15.7))
     assert (out / "cases.nc").exists() and (out / "summary.json").exists()
+    before = (out / "summary.json").read_bytes(), (out / "cases.nc").read_bytes()
     r2 = runner.invoke(app, [*args, "--resume"])
     assert r2.exit_code == 0, r2.output
-    assert json.loads(r2.stdout)["chunks_run"] == 0
+    # a finished campaign resumed is left as it was: the summary still tells its real run
+    assert json.loads(r2.stdout)["chunks_run"] == 2
+    assert ((out / "summary.json").read_bytes(), (out / "cases.nc").read_bytes()) == before
     for bad, option in ((["--cases", "-2"], "--cases"), (["--estimator", "nope"], "--estimator"),
                         (["--backend", "dask", "--scheduler", "nowhere"], "--scheduler"),
                         (["--backend", "gpu"], "--backend")):

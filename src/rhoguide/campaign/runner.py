@@ -610,12 +610,17 @@ def run_campaign(
                     (out / name).unlink(missing_ok=True)
             raise
         wall = time.perf_counter() - t0
-        cases_path = storage.merge(out, summarize=summarize,
-                                   extra={**dict(summary_extra or {}),
-                                          "wall_s": round(wall, 3),
-                                          "estimator": config.estimator,
-                                          "chunks_run": len(tasks), "chunks_skipped": len(done)},
-                                   expected_cases=config.cases)
+        finished = out / storage.CASES_FILE
+        if not tasks and finished.exists() and (out / storage.SUMMARY_FILE).exists():
+            cases_path = finished  # resumed a finished campaign: its results stay as they are
+        else:
+            cases_path = storage.merge(out, summarize=summarize,
+                                       extra={**dict(summary_extra or {}),
+                                              "wall_s": round(wall, 3),
+                                              "estimator": config.estimator,
+                                              "chunks_run": len(tasks),
+                                              "chunks_skipped": len(done)},
+                                       expected_cases=config.cases)
     with xr.open_dataset(cases_path, engine=storage.ENGINE) as f:
         ds = f.load()
     summary = json.loads((out / storage.SUMMARY_FILE).read_text())
