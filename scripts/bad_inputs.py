@@ -11,7 +11,7 @@ such as a config.json that would refuse the rerun).
     .venv/bin/python scripts/bad_inputs.py [--out docs/hardening-table.md] [-k SUBSTRING]
 
 Needs the MarsGRAM samples under ``../shared/data/marsgram`` for the GRAM rows (skipped
-without them). Takes ~15 minutes on a busy 2-core machine (most of it interpreter and torch start-up).
+without them). About 15 minutes on a busy 2-core machine, mostly interpreter and torch start-up.
 """
 
 from __future__ import annotations

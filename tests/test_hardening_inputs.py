@@ -104,9 +104,8 @@ def test_malformed_campaign_config_json(tmp_path):
 def test_gram_rows_out_of_order_are_not_silent(tmp_path):
     import warnings
 
-    from test_marsgram_loader import _rows, _write
-
     from rhoguide.atmosphere.marsgram import MarsGramWarning, load_marsgram
+    from test_marsgram_loader import _rows, _write
 
     rows = _rows(3)
     with warnings.catch_warnings():
