@@ -1,10 +1,11 @@
 """Leave-one-source-out calibration of the LSTM's density bands (``rhoguide.learning.uncertainty``).
 
 Inputs: data sets from ``rhoguide dataset`` of closed-loop flights on several sources, given as
-NAME=PATH (the built-in model's flights should be one of them, named ``builtin``). For each real
+NAME=PATH (the built-in model's flights are named ``builtin...``, e.g. ``builtin``,
+``builtin-rp1``; they are never held out). For each real
 source S: the spread head is fitted and its band multipliers calibrated on every other source,
 and the coverage of the 68 % and 95 % bands is measured on S. A second protocol fits and
-calibrates on ``builtin`` only (what a training-distribution calibration gives on real sources).
+calibrates on the ``builtin...`` sets only (what a training-distribution calibration gives on real sources).
 ``--ship OUT`` also fits on all sources and writes the model with its head to OUT.
 
     python scripts/uncertainty_loso.py --model src/rhoguide/data/lstm_quick.pt \\
@@ -51,14 +52,15 @@ def main() -> None:
         name, _, path = item.partition("=")
         samples[name] = spread_samples(model, open_dataset(path), stride=a.stride, source=name)
         print(f"{name}: {len(samples[name])} samples")
-    real = [n for n in samples if n != "builtin"]
+    real = [n for n in samples if not n.startswith("builtin")]
+    builtin = [samples[n] for n in samples if n.startswith("builtin")]
     rows = []
     for held in real:
         rest = [samples[n] for n in samples if n != held]
         loso = coverage(_fit(model, rest), samples[held])
         rows.append({"held_out": held, "protocol": "loso", **loso})
-    if "builtin" in samples:
-        m_b = _fit(model, [samples["builtin"]])
+    if builtin:
+        m_b = _fit(model, builtin)
         for n in samples:
             rows.append({"held_out": n, "protocol": "builtin-only",
                          **coverage(m_b, samples[n])})

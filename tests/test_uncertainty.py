@@ -10,6 +10,7 @@ from rhoguide.learning.dataset import TARGET_ALTITUDES_M
 from rhoguide.learning.model import DensityLSTM, load_checkpoint, save_checkpoint
 from rhoguide.learning.uncertainty import (
     BANDS_KM,
+    SPREAD_EXTRA,
     SpreadSamples,
     band_index,
     calibrate_bands,
@@ -21,9 +22,10 @@ M = TARGET_ALTITUDES_M.size
 
 
 def _samples(n: int, hidden: int, seed: int, hetero: bool) -> tuple[SpreadSamples, np.ndarray]:
-    """Errors with a known sigma: 0.1, or 0.05 / 0.2 by the sign of hidden coordinate 0."""
+    """Errors with a known sigma: 0.1, or 0.05 / 0.2 by the sign of input coordinate 0 (the
+    head's inputs are the hidden state and the 4 ``SPREAD_EXTRA`` features)."""
     rng = np.random.default_rng(seed)
-    h = rng.uniform(-1.0, 1.0, (n, hidden))
+    h = rng.uniform(-1.0, 1.0, (n, hidden + len(SPREAD_EXTRA)))
     sigma = np.full((n, M), 0.1)
     if hetero:
         sigma = np.where(h[:, :1] > 0, 0.2, 0.05) * np.ones((1, M))
@@ -91,7 +93,8 @@ def test_streaming_spread_equals_full_sequence_and_survives_a_checkpoint(tmp_pat
     from rhoguide.learning.inference import NumpyLSTMStepper
 
     torch.manual_seed(0)
-    model = DensityLSTM(hidden=8, layers=2)
+    # a "deviation" model: the spread head's deviation features are live (non-zero)
+    model = DensityLSTM(hidden=8, layers=2, inputs="deviation")
     model.add_spread_head()
     with torch.no_grad():
         model.spread_head.weight.normal_(0.0, 0.3)
@@ -101,8 +104,13 @@ def test_streaming_spread_equals_full_sequence_and_survives_a_checkpoint(tmp_pat
     loaded, _ = load_checkpoint(path)
     assert loaded.config.spread and loaded.spread_head is not None
     assert float(loaded.spread_q68[0]) == 1.3
-    x = np.random.default_rng(4).normal(0.0, 1.0, (3, 12, 10))
-    eta, ls, _ = loaded.predict_with_spread(x)
+    rng = np.random.default_rng(4)
+    x = rng.normal(0.0, 1.0, (3, 12, 10))
+    x[..., 0] = 3.4e6 + rng.uniform(0.0, 1e5, (3, 12))  # radius [m]
+    x[..., 3] = rng.uniform(3e3, 5e3, (3, 12))  # speed [m/s]
+    x[..., 9] = rng.uniform(1.0, 3.0, (3, 12))  # log10 P02 [Pa]
+    eta, ls, phi = loaded.predict_with_spread(x)
+    assert np.abs(phi[..., -4:-1]).max() > 0.01  # the deviation features are not all zero
     st = NumpyLSTMStepper(loaded, dtype=np.float64)
     st.reset(3)
     for t in range(12):

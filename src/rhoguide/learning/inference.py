@@ -60,10 +60,13 @@ class NumpyLSTMStepper:
         head = model.spread_head
         self.has_spread = head is not None
         if head is not None:
-            self._w_sig = head.weight.detach().cpu().double().numpy().T.astype(dt)
-            self._b_sig = head.bias.detach().cpu().double().numpy().astype(dt)
+            self._w_sig = head.weight.detach().cpu().double().numpy().T
+            self._b_sig = head.bias.detach().cpu().double().numpy()
             self.q68 = model.spread_q68.cpu().numpy().astype(np.float64)
             self.q95 = model.spread_q95.cpu().numpy().astype(np.float64)
+            from rhoguide.learning.uncertainty import SpreadExtraState
+
+            self._extra = SpreadExtraState(model.spread_reference())
         self.reset(0)
 
     def reset(self, n: int) -> None:
@@ -81,13 +84,15 @@ class NumpyLSTMStepper:
         #: before the first step, that of a zero hidden state
         self.log_sigma: np.ndarray | None = None
         if self.has_spread:
-            self.log_sigma = np.tile(self._spread(np.zeros((1, self.hidden), self.dtype)),
-                                     (n, 1))
+            self._extra.reset(n)
+            self.log_sigma = np.tile(
+                self._spread(np.zeros((1, self.hidden), self.dtype), np.zeros((1, 4))), (n, 1))
 
-    def _spread(self, top: np.ndarray) -> np.ndarray:
+    def _spread(self, top: np.ndarray, extra: np.ndarray) -> np.ndarray:
         from rhoguide.learning.uncertainty import LOG_SIGMA_MAX, LOG_SIGMA_MIN
 
-        ls = (top @ self._w_sig + self._b_sig).astype(np.float64)
+        phi = np.concatenate([top.astype(np.float64), extra], axis=1)
+        ls = phi @ self._w_sig + self._b_sig
         return np.clip(ls, LOG_SIGMA_MIN, LOG_SIGMA_MAX)
 
     def _advance(self, x: np.ndarray, h: list[np.ndarray], c: list[np.ndarray]) -> np.ndarray:
@@ -122,7 +127,7 @@ class NumpyLSTMStepper:
             if base is not None:
                 self.eta += log_density_to_eta(base)
             if self.log_sigma is not None:
-                self.log_sigma = self._spread(self._top)
+                self.log_sigma = self._spread(self._top, self._extra.step(raw))
             self.steps += 1
             return self.eta
         rows = np.flatnonzero(active)
@@ -134,7 +139,7 @@ class NumpyLSTMStepper:
         if base is not None:
             self.eta[rows] += log_density_to_eta(base[rows])
         if self.log_sigma is not None:
-            self.log_sigma[rows] = self._spread(self._top)
+            self.log_sigma[rows] = self._spread(self._top, self._extra.step(raw, rows)[rows])
         for layer in range(len(h)):
             self.h[layer][rows] = h[layer]
             self.c[layer][rows] = c[layer]

@@ -156,9 +156,11 @@ class DensityLSTM(nn.Module):
         """Give the model a spread head (zero weights: sigma = 1 in ln rho until fitted) and
         its band multipliers ``spread_q68``/``spread_q95`` (the half-widths of the 68 % and
         95 % bands in units of sigma; Gaussian values until calibrated)."""
+        from rhoguide.learning.uncertainty import SPREAD_EXTRA
+
         m = self.config.n_outputs
         dev = self.target_mean.device
-        self.spread_head = nn.Linear(self.config.hidden, m).to(dev)
+        self.spread_head = nn.Linear(self.config.hidden + len(SPREAD_EXTRA), m).to(dev)
         with torch.no_grad():
             self.spread_head.weight.zero_()
             self.spread_head.bias.zero_()
@@ -285,24 +287,41 @@ class DensityLSTM(nn.Module):
         with torch.inference_mode():
             return self.forward(x_raw, lengths).cpu().numpy()
 
+    def spread_reference(self) -> np.ndarray | None:
+        """The reference trend the spread head's deviation features use (None without one)."""
+        return self._reference_numpy()
+
     def predict_with_spread(
         self, x_raw: torch.Tensor | np.ndarray, lengths: torch.Tensor | np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(eta, ln sigma, hidden) at every step, float64 NumPy arrays (B, T, n_outputs) and
-        (B, T, hidden): sigma is the spread head's 1-sigma of the ln-density error (raises
-        for a model without a spread head); NaN at padded steps with ``lengths``."""
+        """(eta, ln sigma, phi) at every step, float64 NumPy arrays (B, T, n_outputs) and
+        (B, T, hidden + 4): sigma is the spread head's 1-sigma of the ln-density error, phi its
+        inputs (raises for a model without a spread head); NaN at padded steps with
+        ``lengths``."""
+        from rhoguide.learning.uncertainty import (
+            LOG_SIGMA_MAX,
+            LOG_SIGMA_MIN,
+            spread_extra_sequence,
+        )
+
         if self.spread_head is None:
             raise ValueError("this model has no spread head (fit one with "
                              "rhoguide.learning.uncertainty.fit_spread)")
+        xr_ = np.asarray(x_raw.detach().cpu().numpy() if isinstance(x_raw, torch.Tensor)
+                         else x_raw, dtype=np.float64)
         with torch.inference_mode():
-            hid = self.hidden_states(self.normalise_features(x_raw))
+            hid = self.hidden_states(self.normalise_features(xr_))
             y = self.denormalise_targets(self.head(hid))
             if self.config.baseline != "none":
-                xr_ = x_raw.detach().cpu().numpy() if isinstance(x_raw, torch.Tensor) else x_raw
-                y = y + torch.as_tensor(self.baseline_eta(np.asarray(xr_)),
-                                        dtype=torch.float64, device=y.device)
-            ls = self.spread_head(hid).to(torch.float64)
-            eta, log_sigma, h = y.cpu().numpy(), ls.cpu().numpy(), hid.double().cpu().numpy()
+                y = y + torch.as_tensor(self.baseline_eta(xr_), dtype=torch.float64,
+                                        device=y.device)
+            phi = np.concatenate([hid.double().cpu().numpy(),
+                                  spread_extra_sequence(xr_, self.spread_reference())], axis=-1)
+            w = self.spread_head.weight.detach().double().cpu().numpy()
+            b = self.spread_head.bias.detach().double().cpu().numpy()
+            eta = y.cpu().numpy()
+        log_sigma = np.clip(phi @ w.T + b, LOG_SIGMA_MIN, LOG_SIGMA_MAX)
+        h = phi
         if lengths is not None:
             pad = np.arange(eta.shape[1])[None, :] >= np.asarray(lengths)[:, None]
             eta[pad], log_sigma[pad], h[pad] = np.nan, np.nan, np.nan

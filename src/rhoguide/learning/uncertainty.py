@@ -43,6 +43,82 @@ LOG_SIGMA_MIN, LOG_SIGMA_MAX = -6.0, 2.0
 _LN10 = float(np.log(10.0))
 
 
+#: Inputs of the spread head beside the hidden state (``spread_extra_sequence``).
+SPREAD_EXTRA: tuple[str, ...] = ("deviation_mean", "deviation_abs_mean",
+                                 "deviation_highpass_rms", "altitude_100km")
+#: Gain of the exponential moving average that ``spread_extra_sequence`` subtracts from the
+#: deviation (a time constant of 10 steps: ~1-3 km of descent, well inside GRAM's 8.1 km
+#: correlation length, so the high-pass part is the perturbation's small-scale roughness).
+HIGHPASS_GAIN = 0.1
+
+
+def _deviation(x: np.ndarray, reference: np.ndarray | None) -> np.ndarray:
+    if reference is None:
+        return np.full(x.shape[:-1], np.nan)
+    from rhoguide.learning.measured import density_deviation
+
+    return density_deviation(x, reference)
+
+
+def spread_extra_sequence(x_raw: np.ndarray, reference: np.ndarray | None) -> np.ndarray:
+    """The spread head's extra inputs (..., T, 4) after every step of raw sequences (..., T, 10).
+
+    From the measured log10-density deviation d from the training trend: its running mean and
+    |running mean| (how far this atmosphere lies from those trained on) and the running RMS of
+    its high-pass part d - EMA(d) (``HIGHPASS_GAIN``; the amplitude of the small-scale
+    perturbation, which sets the error of the prediction below the vehicle); then the
+    vehicle altitude in units of 100 km. Zero before the first measurement, and the deviation
+    features are always 0 for a model without a reference trend. Causal: step t uses steps
+    0..t only; :class:`SpreadExtraState` is the same computation one step at a time.
+    """
+    x = np.asarray(x_raw, dtype=np.float64)
+    lead = x.shape[:-2]
+    t_max = x.shape[-2]
+    state = SpreadExtraState(reference)
+    flat = x.reshape((-1, t_max, x.shape[-1]))
+    state.reset(flat.shape[0])
+    out = np.empty((flat.shape[0], t_max, len(SPREAD_EXTRA)))
+    for t in range(t_max):
+        out[:, t] = state.step(flat[:, t])
+    return out.reshape((*lead, t_max, len(SPREAD_EXTRA)))
+
+
+class SpreadExtraState:
+    """Streaming :func:`spread_extra_sequence` for N cases (one raw measurement row a step)."""
+
+    def __init__(self, reference: np.ndarray | None) -> None:
+        self.reference = reference
+        self.reset(0)
+
+    def reset(self, n: int) -> None:
+        self.n = np.zeros(n)
+        self.s1 = np.zeros(n)
+        self.hp2 = np.zeros(n)
+        self.ema = np.full(n, np.nan)
+        self.current = np.zeros((n, len(SPREAD_EXTRA)))
+
+    def step(self, x_raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Advance the rows ``rows`` (all when None); returns the current extras (N, 4)."""
+        x = np.asarray(x_raw, dtype=np.float64)
+        sel = slice(None) if rows is None else rows
+        d = _deviation(x[sel], self.reference)
+        ok = np.isfinite(d)
+        ema = self.ema[sel]
+        first = ok & ~np.isfinite(ema)
+        hp = np.where(ok & ~first, d - ema, 0.0)
+        ema = np.where(first, d, np.where(ok, ema + HIGHPASS_GAIN * hp, ema))
+        self.ema[sel] = ema
+        self.n[sel] += ok
+        self.s1[sel] += np.where(ok, d, 0.0)
+        self.hp2[sel] += hp * hp
+        n = self.n[sel]
+        mean = np.where(n > 0, self.s1[sel] / np.maximum(n, 1), 0.0)
+        rms = np.where(n > 0, np.sqrt(self.hp2[sel] / np.maximum(n, 1)), 0.0)
+        alt = np.nan_to_num((x[sel, 0] - R_MARS) / 1e5, nan=0.0)
+        self.current[sel] = np.stack([mean, np.abs(mean), rms, alt], axis=-1)
+        return self.current
+
+
 def band_index(altitudes_m: np.ndarray = TARGET_ALTITUDES_M) -> np.ndarray:
     """Index into ``BANDS_KM`` of each target altitude (the top edge belongs to the top band)."""
     hk = np.asarray(altitudes_m, dtype=float) / 1e3
@@ -59,7 +135,8 @@ class SpreadSamples:
 
     Attributes:
         error: (n, M) e = ln rho_hat - ln rho_true at the target altitudes.
-        hidden: (n, H) the last LSTM layer's output at the same steps.
+        hidden: (n, H + 4) the spread head's inputs at the same steps: the last LSTM layer's
+            output and the ``SPREAD_EXTRA`` features.
         log_sigma: (n, M) the spread head's ln sigma there (NaN without a head).
         ahead: (n, M) target altitude below the vehicle (a prediction, not a reconstruction).
         weight: (n,) sample weight (1 / samples of the source, so each source weighs 1).
@@ -102,9 +179,9 @@ def spread_samples(model: Any, dataset: xr.Dataset, stride: int = 5, batch_size:
             if model.config.baseline != "none":
                 eta = eta + torch.as_tensor(model.baseline_eta(x), dtype=torch.float64)
             eta_np = eta.cpu().numpy()
-            hid = hid_t.double().cpu().numpy()
-            ls = (model.spread_head(hid_t).double().cpu().numpy()
-                  if model.spread_head is not None else None)
+            hid = np.concatenate([hid_t.double().cpu().numpy(),
+                                  spread_extra_sequence(x, model.spread_reference())], axis=-1)
+            ls = _log_sigma(model, hid) if model.spread_head is not None else None
             for k, i in enumerate(idx):
                 steps = np.arange(min(gs[i], lengths[i] - 1), lengths[i], stride)
                 e = np.maximum(eta_np[k, steps], 0.0)
@@ -141,7 +218,12 @@ def fit_spread(model: Any, samples: Sequence[SpreadSamples], l2: float = 1e-3,
         model.add_spread_head()
     pool = _pool(samples)
     dev = model.target_mean.device
-    h = torch.as_tensor(pool.hidden, dtype=torch.float64, device=dev)
+    # the head is fitted on z-scored inputs (the L2 penalty then weighs every input alike:
+    # the extras are ~1e-2 in size, the hidden state ~1) and folded back into W, b at the end
+    mu = pool.hidden.mean(axis=0)
+    sd = pool.hidden.std(axis=0)
+    sd = np.where(sd > 1e-12, sd, 1.0)
+    h = torch.as_tensor((pool.hidden - mu) / sd, dtype=torch.float64, device=dev)
     e2 = torch.as_tensor(pool.error**2, dtype=torch.float64, device=dev)
     w = torch.as_tensor(pool.weight / pool.weight.sum(), dtype=torch.float64, device=dev)
     m = e2.shape[1]
@@ -167,10 +249,12 @@ def fit_spread(model: Any, samples: Sequence[SpreadSamples], l2: float = 1e-3,
     with torch.enable_grad():
         opt.step(closure)
     with torch.no_grad():
-        head = model.spread_head
-        head.weight.copy_(weight.detach().to(head.weight.dtype))
-        head.bias.copy_(bias.detach().to(head.bias.dtype))
         final = float(nll())
+        w_fit = weight.detach().cpu().numpy() / sd[None, :]
+        b_fit = bias.detach().cpu().numpy() - w_fit @ mu
+        head = model.spread_head
+        head.weight.copy_(torch.as_tensor(w_fit, dtype=head.weight.dtype))
+        head.bias.copy_(torch.as_tensor(b_fit, dtype=head.bias.dtype))
     for s in samples:
         s.log_sigma = _log_sigma(model, s.hidden)
     sig = np.exp(_pool(samples).log_sigma)
