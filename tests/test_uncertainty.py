@@ -138,3 +138,37 @@ def test_estimator_band_brackets_the_estimate() -> None:
     assert (hi68 < hi95).all()
     with pytest.raises(ValueError, match="0.68 or 0.95"):
         est.band(0.5)
+
+
+def test_calibrate_cli_end_to_end_writes_a_banded_checkpoint(tmp_path) -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+    from rhoguide.learning.dataset import build_dataset, save_dataset, synthetic_cases
+
+    torch.manual_seed(2)
+    model = DensityLSTM(hidden=6, layers=1)
+    ckpt = save_checkpoint(tmp_path / "m.pt", model)
+    args = ["calibrate", "--model", str(ckpt), "--loso", "--json", "--stride", "3",
+            "--out", str(tmp_path / "banded.pt")]
+    for k, name in enumerate(("builtin", "A", "B")):
+        path = save_dataset(build_dataset(synthetic_cases(n_case=12, n_step=30, seed=k)),
+                            tmp_path / f"{name}.nc")
+        args += ["--dataset", f"{name}={path}"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    rep = json.loads(r.stdout)
+    assert [row["held_out"] for row in rep["leave_one_source_out"]] == ["A", "B"]
+    assert len(rep["in_sample"]) == 3 and len(rep["q68"]) == M
+    banded, meta = load_checkpoint(tmp_path / "banded.pt")
+    assert banded.spread_head is not None and "spread_calibration" in meta
+    # in sample, each source weighs 1/3 in the pooled quantile, so the mean over the sources
+    # of their 68 % shares is 68 % per band, up to the quantile's discreteness (~1/500 cells)
+    for b in range(len(BANDS_KM)):
+        mean68 = np.mean([row["bands"][b]["cover68_all"] for row in rep["in_sample"]])
+        assert mean68 == pytest.approx(0.68, abs=0.02)
+    bad = CliRunner().invoke(app, ["calibrate", "--model", str(ckpt), "--dataset",
+                                   f"A={tmp_path / 'nope.nc'}"])
+    assert bad.exit_code == 2 and "no such file" in bad.output and "Traceback" not in bad.output

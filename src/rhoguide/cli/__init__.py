@@ -91,6 +91,7 @@ def _main(
 # Command modules register themselves on ``app`` when imported (one name per module).
 from rhoguide.cli import (  # noqa: E402,F401,I001
     _core,
+    _calibrate,
     _campaign,
     _generalize,
     _learning,

@@ -16,13 +16,14 @@ quantiles of |e| / sigma on the calibration flights (split-conformal calibration
 
 Sources are weighted equally in both fits (each source's samples carry weight 1 / its count),
 so a large set does not dominate. :func:`coverage` reports the share of truths inside each
-band, per altitude band, on any data set; ``scripts/uncertainty_loso.py`` runs the
-leave-one-source-out protocol (fit on all sources but one, report coverage on the one left out).
+band, per altitude band, on any data set; :func:`leave_one_source_out` runs the
+leave-one-source-out protocol (fit on all sources but one, report coverage on the one left
+out); ``rhoguide calibrate`` runs both from the command line.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -334,3 +335,42 @@ def band_log_density(log_density: np.ndarray, log_sigma: np.ndarray, q: np.ndarr
     """(low, high) ln rho of a band: ln rho_hat -+ q sigma (same shapes)."""
     half = np.asarray(q) * np.exp(np.asarray(log_sigma))
     return log_density - half, log_density + half
+
+
+def fit_and_calibrate(model: Any, samples: Sequence[SpreadSamples]) -> Any:
+    """A copy of ``model`` with its spread head fitted (:func:`fit_spread`) and its band
+    multipliers calibrated (:func:`calibrate_bands`) on ``samples``; ``model`` is unchanged
+    and each sample set keeps the log_sigma of the copy."""
+    import copy
+
+    m = copy.deepcopy(model)
+    fit_spread(m, samples)
+    calibrate_bands(m, samples)
+    return m
+
+
+def leave_one_source_out(model: Any, samples: Mapping[str, SpreadSamples],
+                         never_held: Callable[[str], bool] = lambda name: False,
+                         ) -> list[dict[str, Any]]:
+    """Coverage on each source held out from the fit: for every name (except those
+    ``never_held``) the head is fitted and calibrated on all the other sources and its coverage
+    measured on the one left out. One row per held-out source (``coverage``'s dict plus
+    ``held_out``)."""
+    rows = []
+    for held in samples:
+        if never_held(held):
+            continue
+        fitted = fit_and_calibrate(model, [s for n, s in samples.items() if n != held])
+        rows.append({"held_out": held, **coverage(fitted, samples[held])})
+    return rows
+
+
+def coverage_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """A Markdown table of coverage rows: per source, the 68 % / 95 % shares per band."""
+    head = "| source | " + " | ".join(f"{lo:g}-{hi:g} km 68 / 95 %" for lo, hi in BANDS_KM)
+    lines = [head + " |", "|---|" + "---|" * len(BANDS_KM)]
+    for r in rows:
+        cells = [f"{100 * b['cover68_all']:.1f} / {100 * b['cover95_all']:.1f}"
+                 for b in r["bands"]]
+        lines.append(f"| {r.get('held_out', r.get('source', ''))} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

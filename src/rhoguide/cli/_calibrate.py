@@ -1,0 +1,93 @@
+"""``rhoguide calibrate``: fit the LSTM's density bands and report their coverage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rhoguide.cli import app
+from rhoguide.cli._common import emit_json, friendly_errors
+from rhoguide.errors import ConfigError
+
+
+def _named(items: list[str]) -> dict[str, Path]:
+    out: dict[str, Path] = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep:
+            name, path = Path(item).parent.name or Path(item).stem, item
+        if not name or not path:
+            raise ConfigError(f"--dataset {item!r}: expected NAME=PATH or PATH")
+        if name in out:
+            raise ConfigError(f"--dataset: the name {name!r} is given twice")
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"--dataset {name}={path}: no such file")
+        out[name] = Path(path)
+    return out
+
+
+@app.command("calibrate")
+@friendly_errors
+def calibrate_cmd(
+    model: Annotated[Path, typer.Option("--model", help="checkpoint to calibrate (best.pt)")],
+    dataset: Annotated[list[str], typer.Option("--dataset", help=(
+        "NAME=PATH (or PATH) of a data set of closed-loop flights the model did not train on "
+        "(`rhoguide dataset`); repeat it for each source. Names starting with 'builtin' are "
+        "never held out by --loso"))],
+    out: Annotated[Path | None, typer.Option("--out", help=(
+        "write the calibrated checkpoint here"))] = None,
+    loso: Annotated[bool, typer.Option("--loso", help=(
+        "also report leave-one-source-out coverage of every source not named builtin*"))
+    ] = False,
+    stride: Annotated[int, typer.Option("--stride", min=1, max=100, help=(
+        "use every STRIDE-th step from guidance start"))] = 5,
+    json_out: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Fit the LSTM's spread head and its 68 % / 95 % band multipliers on flights of several
+    sources (each weighted equally) and report the band coverage per altitude band."""
+    from rhoguide.learning.dataset import open_dataset
+    from rhoguide.learning.model import load_checkpoint, save_checkpoint
+    from rhoguide.learning.uncertainty import (
+        coverage,
+        coverage_table,
+        fit_and_calibrate,
+        leave_one_source_out,
+        spread_samples,
+    )
+
+    sources = _named(dataset)
+    if loso and sum(not n.startswith("builtin") for n in sources) < 2:
+        raise ConfigError("--loso needs at least two sources not named builtin*")
+    net, meta = load_checkpoint(model)
+    samples = {n: spread_samples(net, open_dataset(p), stride=stride, source=n)
+               for n, p in sources.items()}
+    fitted = fit_and_calibrate(net, list(samples.values()))
+    report: dict = {"model": str(model), "sources": {n: str(p) for n, p in sources.items()},
+                    "stride": stride,
+                    "in_sample": [coverage(fitted, s) for s in samples.values()],
+                    "q68": fitted.spread_q68.tolist(), "q95": fitted.spread_q95.tolist()}
+    if loso:
+        report["leave_one_source_out"] = leave_one_source_out(
+            net, samples, never_held=lambda n: n.startswith("builtin"))
+    if out is not None:
+        keep = {k: v for k, v in meta.items()
+                if k not in ("model_config", "format", "format_version", "state_dict",
+                             "training_config", "history", "epoch", "optimizer_state",
+                             "rhoguide_version", "torch_version")}
+        keep["spread_calibration"] = {"sources": report["sources"], "stride": stride}
+        save_checkpoint(out, fitted, config=meta.get("training_config", {}),
+                        history=meta.get("history", {}), epoch=int(meta.get("epoch", 0)),
+                        **keep)
+        report["out"] = str(out)
+    if json_out:
+        emit_json(report)
+        return
+    typer.echo("in-sample coverage (fitted on all sources):")
+    typer.echo(coverage_table(report["in_sample"]))
+    if loso:
+        typer.echo("\nleave-one-source-out coverage:")
+        typer.echo(coverage_table(report["leave_one_source_out"]))
+    if out is not None:
+        typer.echo(f"\nwrote {out}")
