@@ -48,8 +48,9 @@ def test_pinned_cases_give_the_same_errors(tmp_path):
     for got in mod.per_case_errors(net, ds, pos):
         ref = want[got["case_index"]]
         assert (got["n_flown"], got["n_ahead"]) == (ref["n_flown"], ref["n_ahead"])
-        # float32 network outputs averaged over <= 39 altitudes: 1e-4 relative leaves room for
-        # another BLAS's summation order, far below any change of the flights (> 1e-2)
+        # the error is insensitive to the flight: a 0.7 % change of L/D moved it by 1e-5
+        # relative; 2e-6 catches that with a 5x margin and leaves 20x the float32 rounding of
+        # the network's outputs (~1e-7) for another BLAS's summation order
         for k in ("reconstruction_pct", "prediction_pct"):
-            assert got[k] == pytest.approx(ref[k], rel=1e-4), (got["case_index"], k)
+            assert got[k] == pytest.approx(ref[k], rel=2e-6), (got["case_index"], k)
     assert np.isfinite([c["reconstruction_pct"] for c in pinned["cases"]]).all()
