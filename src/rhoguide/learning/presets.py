@@ -30,6 +30,12 @@ mean error at the altitudes flown (1 Hz ideal 5.31) and 8.56 % ahead (ideal 7.59
 2 x 256 after 183 epochs: 11.0 % flown, 8.95 % ahead, 2.14x, 6.5 % at the end. The quick study
 (``rhoguide reproduce --preset quick``) gets 5.60 / 8.30 % (ideal 5.25 / 7.64), 1.22x.
 ``--inputs measured --baseline none`` trains the paper's formulation exactly.
+Gradient clipping is the paper's rule in both presets: the L2 norm of each parameter's gradient
+limited to 1 (``TrainConfig.clip="parameter"``; ``"global"`` clips the norm of all gradients
+together, as the shipped ``lstm_quick.pt`` was trained). Measured on a 400-case exponential-model
+campaign (seed 21, 280 train / 80 validation, quick preset, 40 epochs), best validation loss
+per-parameter vs global: 0.9558 vs 0.9619 (seed 0), 0.9029 vs 0.9032 (seed 1): no worse, and
+within the 5 % spread between seeds, so the paper's rule is kept.
 See ``benchmarks/bench_lstm.py`` for the per-epoch times at 4000 cases.
 """
 
