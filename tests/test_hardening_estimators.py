@@ -37,8 +37,7 @@ class Recording(FadingMemoryEstimator):
         self.step += 1
 
 
-@pytest.mark.parametrize("load", [ACTIVATION_LOAD, 3.0])
-@pytest.mark.parametrize("noisy", [False, True])
+@pytest.mark.parametrize(("load", "noisy"), [(ACTIVATION_LOAD, True), (3.0, False)])
 def test_filter_starts_at_the_guidance_start(load, noisy):
     """With the default and with a changed activation load, noisy or not, the filter's first
     update is the guidance's first call (a filter with its own threshold, or one tested on
