@@ -102,6 +102,10 @@ def test_reproduce_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.Mon
     assert all(v > 0 for v in dens["bayes_at_guidance_start_pct"])
     assert 0.0 < dens["posterior_dust_sd_mean"] < 1.0
     assert "Bayes, dust and wave unknown" in report
+    # the bands stage fitted the final model's density bands on the four built-in sets
+    bands = json.loads((out / "bands" / "bands.json").read_text())
+    assert [r["source"] for r in bands["in_sample"]] == [n for n, _, _ in rp.BAND_SOURCES]
+    assert (out / "bands" / "model.pt").exists() and "Density bands" in report
 
     # interrupt after the comparison: forget the last stages, then resume; nothing earlier may
     # run again (the curriculum and campaigns would raise if called)

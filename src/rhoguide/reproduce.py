@@ -26,7 +26,7 @@ import numpy as np
 import xarray as xr
 
 from rhoguide._io import write_json_atomic
-from rhoguide.campaign.runner import CampaignConfig, run_campaign, truth_site
+from rhoguide.campaign.runner import CampaignConfig, nominal_truth, run_campaign, truth_site
 from rhoguide.errors import ConfigError
 from rhoguide.learning.curriculum import CurriculumConfig, run_curriculum
 from rhoguide.learning.train import TrainConfig
@@ -226,6 +226,13 @@ def reproduce(
 
     stage("compare", comparison(False))
     stage("compare-noisy", comparison(True))
+
+    def do_bands() -> None:
+        calibrate_bands_stage(final_model, out / "bands", preset, list(sources),
+                              workers=workers, backend=backend, scheduler=scheduler,
+                              progress=progress, log=log)
+
+    stage("bands", do_bands)
     if sources:
         from rhoguide.generalize import generalize
 
@@ -245,6 +252,78 @@ def reproduce(
     stages.pop("report", None)
     stage("report", do_report)
     return ReproduceResult(out, out / "report.md", tables, dict(stages))
+
+
+#: The built-in flights the density bands are calibrated on: (name, dispersions, seed). Three
+#: perturbation scales and the thermal-structure knob, so that the bands see atmospheres rougher,
+#: smoother and further from the mean than the training set; seeds apart from every campaign
+#: of the study.
+BAND_SOURCES: tuple[tuple[str, str, int], ...] = (
+    ("builtin-paper", "paper", 211),
+    ("builtin-rp1", "uniform:rpscale=1", 212),
+    ("builtin-rp0.5", "uniform:rpscale=0.5", 213),
+    ("builtin-thermal", "uniform:thermal=-0.3..0.15,thermal_sd=0.08", 214),
+)
+
+
+def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
+                          sources: Sequence[str] = (), workers: int | None = None,
+                          backend: str = "local", scheduler: str | None = None,
+                          progress: bool = True, log: Callable[[str], None] = print) -> Path:
+    """Fly the model on ``BAND_SOURCES`` (and the real ``gram:`` ``sources``, trimmed on their
+    own mean), fit its density bands on all of them (``rhoguide.learning.uncertainty``) and
+    write ``out/model.pt`` and ``out/bands.json`` (in-sample coverage, and with two or more
+    real sources their leave-one-source-out coverage)."""
+    from rhoguide.learning.dataset import build_dataset
+    from rhoguide.learning.model import load_checkpoint, save_checkpoint
+    from rhoguide.learning.uncertainty import (
+        coverage,
+        fit_and_calibrate,
+        leave_one_source_out,
+        spread_samples,
+    )
+
+    plan = [(n, d, s, None) for n, d, s in BAND_SOURCES]
+    for src in sources:
+        spec = src if src.startswith("gram:") else f"gram:{src}"
+        from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions
+        from rhoguide.guidance.trim import trim_gamma0
+
+        n = min(preset.density_test_cases, gram_profile_count(parse_dispersions(spec)))
+        g0 = float(trim_gamma0(nominal_truth(spec)).gamma0)
+        plan.append((Path(spec[5:]).name.split(".")[0], spec, 2, (n, g0)))
+    net, meta = load_checkpoint(model_path)
+    samples = {}
+    for name, disp, seed, extra in plan:
+        d = out / name
+        cases = preset.density_test_cases if extra is None else extra[0]
+        cc = CampaignConfig(estimator="lstm", cases=cases, seed=seed, dispersions=disp,
+                            chunk_size=preset.chunk_size, save_dataset=True,
+                            estimator_options={"checkpoint": str(model_path)},
+                            gamma0=None if extra is None else extra[1],
+                            guidance={"lateral": preset.lateral})
+        if not (d / "cases.nc").exists():
+            log(f"reproduce: band-calibration campaign {name}")
+            run_campaign(cc, d, workers=workers, backend=backend, scheduler=scheduler,
+                         resume=(d / "config.json").exists(), progress=progress)
+        with xr.open_dataset(d / "cases.nc", engine="h5netcdf") as f:
+            samples[name] = spread_samples(net, build_dataset(f.load()), source=name)
+    fitted = fit_and_calibrate(net, list(samples.values()))
+    report: dict[str, Any] = {"sources": [p[:3] for p in plan],
+                              "in_sample": [coverage(fitted, s) for s in samples.values()]}
+    if sum(not n.startswith("builtin") for n in samples) >= 2:
+        report["leave_one_source_out"] = leave_one_source_out(
+            net, samples, never_held=lambda n: n.startswith("builtin"))
+    keep = {k: v for k, v in meta.items()
+            if k not in ("model_config", "format", "format_version", "state_dict",
+                         "training_config", "history", "epoch", "optimizer_state",
+                         "rhoguide_version", "torch_version")}
+    keep["spread_calibration"] = {"sources": [p[0] for p in plan]}
+    path = save_checkpoint(out / "model.pt", fitted, config=meta.get("training_config", {}),
+                           history=meta.get("history", {}), epoch=int(meta.get("epoch", 0)),
+                           **keep)
+    write_json_atomic(out / "bands.json", report)
+    return path
 
 
 def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
@@ -345,6 +424,20 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
             "The final model, the fading-memory filter and the oracle on the same cases of "
             "each real source (none used in training), entry angle trimmed on each source's "
             "mean profile.", table_md=markdown_table(load_generalize(gen))))
+    bands = out / "bands" / "bands.json"
+    if bands.exists():
+        from rhoguide.learning.uncertainty import coverage_table
+
+        b = json.loads(bands.read_text())
+        text = ("Share of truths inside the final model's calibrated 68 % and 95 % density "
+                "bands, per target-altitude band, at every 5th step from guidance start; "
+                "fitted on all the sources below (in sample).")
+        md = coverage_table(b["in_sample"])
+        if "leave_one_source_out" in b:
+            text += (" The second table holds each real source out of the fit in turn "
+                     "(leave-one-source-out).")
+            md += "\n\n" + coverage_table(b["leave_one_source_out"])
+        sections.append(ReportSection("Density bands", text, table_md=md))
     env = environment_info()
     write_report(out, f"rhoguide reproduction ({preset.name} preset)", sections,
                  environment=env)
