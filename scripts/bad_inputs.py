@@ -5,8 +5,9 @@ each one the table gives the exit code, the last line the command printed on std
 verdict: ``ok`` (non-zero exit, one-line message, no traceback, earlier
 results untouched), ``warned`` (an input that may run, with a warning naming the problem),
 ``TRACEBACK``, ``ACCEPTED`` (exit 0 for an input that must be refused), ``LOST`` (a file that
-existed before the command was changed by it) or ``LEFT BEHIND`` (a failed command left a file,
-such as a config.json that would refuse the rerun).
+existed before the command was changed by it), ``LEFT BEHIND`` (a failed command left a file,
+such as a config.json that would refuse the rerun) or ``FAILED`` (a legitimate input, such as
+resuming a finished campaign, that did not exit 0).
 
     .venv/bin/python scripts/bad_inputs.py [--out docs/hardening-table.md] [-k SUBSTRING]
 
@@ -49,6 +50,7 @@ class Case:
     needs_user: bool = False
     absent: tuple[str, ...] = ()  # files (relative to tmp) the failed command must not leave
     warns: str = ""  # an input that may run, with this warning on stderr
+    succeeds: bool = False  # a legitimate input that must exit 0 and leave ``keep`` as it was
     result: dict = field(default_factory=dict)
 
 
@@ -256,7 +258,8 @@ def cases() -> list[Case]:
         C("campaign", "--resume of a folder that does not exist",
           _campaign("--resume", out="never")),
         C("campaign", "--resume with a corrupt shard (truncated)",
-          _campaign("--resume", *SAME, out="c_corrupt"), _copy_camp("c_corrupt", _corrupt_shard)),
+          _campaign("--resume", *SAME, out="c_corrupt"), _copy_camp("c_corrupt", _corrupt_shard),
+          warns="set aside as"),
         C("campaign", "--resume with a malformed config.json",
           _campaign("--resume", *SAME, out="c_badcfg"), _copy_camp("c_badcfg", _bad_config)),
         C("campaign", "--resume with other options than the folder's",
@@ -264,7 +267,7 @@ def cases() -> list[Case]:
           keep=("c_other/cases.nc",)),
         C("campaign", "--resume of a finished campaign keeps its summary",
           _campaign("--resume", *SAME, out="c_done"), _copy_camp("c_done"),
-          keep=("c_done/summary.json", "c_done/cases.nc")),
+          keep=("c_done/summary.json", "c_done/cases.nc"), succeeds=True),
         # training
         C("train", "a cases.nc passed as --dataset", _cmd(
             "train", "--dataset", "TMP/camp/cases.nc", "--out", "TMP/t1", "--no-progress")),
@@ -341,7 +344,11 @@ def verdict(c: Case, proc: subprocess.CompletedProcess, before: dict, after: dic
         return "LOST"
     if any((tmp / a).exists() for a in c.absent):
         return "LEFT BEHIND"
+    if c.succeeds and proc.returncode != 0:
+        return "FAILED"
     if proc.returncode == 0:
+        if c.succeeds:
+            return "ok"
         return "warned" if c.warns and c.warns in proc.stderr else "ACCEPTED"
     return "ok"
 
