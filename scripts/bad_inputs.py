@@ -392,9 +392,12 @@ def main() -> int:
                 continue
             after = {k: _digest(tmp / k) for k in c.keep}
             v = verdict(c, proc, before, after, tmp)
-            rows.append((i, c, proc.returncode, v, last_line(proc)))
-            print(f"{i:3d} {v:9s} rc={proc.returncode:<4} {c.what}: {last_line(proc)}",
-                  flush=True)
+            msg = last_line(proc)
+            if v == "warned":  # the warning itself, not the source line Python prints after it
+                msg = next((ln.strip() for ln in proc.stderr.splitlines() if c.warns in ln),
+                           msg).replace("|", "\\|")[:240]
+            rows.append((i, c, proc.returncode, v, msg))
+            print(f"{i:3d} {v:9s} rc={proc.returncode:<4} {c.what}: {msg}", flush=True)
     finally:
         os.chmod(tmp / "ro", 0o755) if (tmp / "ro").exists() else None
         shutil.rmtree(tmp, ignore_errors=True)
