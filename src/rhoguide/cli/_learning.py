@@ -80,7 +80,9 @@ def train_cmd(
     epochs: Annotated[int | None, typer.Option("--epochs", help="override the preset")] = None,
     device: Annotated[str, typer.Option("--device", help="auto | cpu | cuda")] = "auto",
     out: Annotated[Path, typer.Option("--out", help="output folder")] = Path("runs/lstm"),
-    resume: Annotated[bool, typer.Option("--resume", help="continue from OUT/last.pt")] = False,
+    resume: Annotated[bool, typer.Option("--resume", help=(
+        "continue from OUT/last.pt (refused when it was written with other options or data); "
+        "without it a folder holding a run is refused, never overwritten"))] = False,
     seed: Annotated[int | None, typer.Option("--seed", help="override the preset seed")] = None,
     n_train: Annotated[int | None, typer.Option("--n-train", help="override")] = None,
     n_val: Annotated[int | None, typer.Option("--n-val", help="override")] = None,
