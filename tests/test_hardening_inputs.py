@@ -161,3 +161,20 @@ def test_a_campaign_refused_before_any_work_leaves_no_config(tmp_path, monkeypat
     monkeypatch.undo()
     res = run_campaign(cfg, tmp_path / "c", backend="serial", progress=False)  # no --resume
     assert res.chunks_run == 1
+
+
+def test_a_gram_file_out_of_order_warns_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    from test_marsgram_loader import _rows, _write
+
+    rows = _rows(2)
+    rows[[20, 21]] = rows[[21, 20]]
+    path = _write(tmp_path / "LATswap.txt", rows)
+    code = "from rhoguide.cli import app; app(prog_name='rhoguide')"
+    r = subprocess.run([sys.executable, "-c", code, "fly", "--atmosphere", f"gram:{path}",
+                        "--seed", "0", "--json"], capture_output=True, text=True, timeout=300)
+    warn = [ln for ln in r.stderr.splitlines() if "altitudes do not increase" in ln]
+    assert len(warn) == 1 and warn[0].startswith("warning: "), r.stderr
+    assert "warnings.warn" not in r.stderr and "marsgram.py" not in r.stderr

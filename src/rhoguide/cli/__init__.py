@@ -38,7 +38,11 @@ class _OneLineErrors(TyperGroup):
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, False, windows_expand_args,
                                 **extra)
+        import warnings
+
         usage, click_exc, abort = _click_exceptions()
+        shown = warnings.formatwarning
+        warnings.formatwarning = _one_line_warning  # put back below: callers keep theirs
         try:
             rv = super().main(args, prog_name, complete_var, False, windows_expand_args,
                               **extra)
@@ -57,6 +61,8 @@ class _OneLineErrors(TyperGroup):
         except abort:
             typer.echo("Aborted!", err=True)
             sys.exit(1)
+        finally:
+            warnings.formatwarning = shown
         sys.exit(rv if isinstance(rv, int) else 0)
 
 
@@ -87,6 +93,13 @@ def _main(
                                  callback=_version_callback, is_eager=True),
 ) -> None:
     """Planetary entry guidance with learned atmospheric density estimation."""
+
+
+def _one_line_warning(message: Warning | str, category: type[Warning], filename: str,
+                      lineno: int, line: str | None = None) -> str:
+    """Warnings on the command line: ``warning: ...``, one line, no source line."""
+    return f"warning: {message}\n"
+
 
 # Command modules register themselves on ``app`` when imported (one name per module).
 from rhoguide.cli import (  # noqa: E402,F401,I001
