@@ -15,6 +15,7 @@ from rhoguide.constants import R_GAS_MARS
 from rhoguide.errors import ConfigError
 
 H = TRUTH_GRID.values
+M_TARGETS = 39  # the LSTM target grid, 4..80 km every 2 km
 
 
 def test_zero_thermal_change_leaves_the_model_bit_identical() -> None:
@@ -99,3 +100,37 @@ def test_mixture_alternates_components_and_gram_components_count_their_own_profi
         parse_dispersions("mix:paper")
     with pytest.raises(ConfigError, match="empty"):
         parse_dispersions("mix:paper||nominal")
+
+
+def test_density_bound_of_a_mixed_scale_data_set_is_the_per_case_bound(monkeypatch) -> None:
+    """A mixture data set holds cases at several perturbation scales: the evaluation's bound
+    must be each case's own, not that of the mean scale. The bound's quadratures are replaced
+    by stand-ins worth 10 x the scale they are given (they have tests of their own), so the
+    grouping is checked exactly and fast."""
+    import rhoguide.learning.evaluate as ev
+    from rhoguide.learning.dataset import build_dataset, synthetic_cases
+    from rhoguide.learning.model import DensityLSTM
+
+    seen: list[float] = []
+
+    def per_step(rpscale, alt, n_samples, grid=None):  # noqa: ANN001, ANN202
+        seen.append(float(rpscale))
+        return np.full((*alt.shape, M_TARGETS), 10.0 * float(rpscale))
+
+    def table(rpscale, alt_bins, n_samples):  # noqa: ANN001, ANN202
+        return np.full((alt_bins.size, M_TARGETS), 10.0 * float(rpscale))
+
+    monkeypatch.setattr(ev, "_sampled_irreducible", per_step)
+    monkeypatch.setattr(ev, "_irreducible_table", table)
+    cases = synthetic_cases(n_case=4, n_step=8, seed=3)
+    cases["rpscale"] = ("case", np.array([2.0, 2.0, 1.0, 1.0]))
+    ds = build_dataset(cases)
+    assert "rpscale" in ds
+    out = ev.evaluate_density(DensityLSTM(hidden=4, layers=1), ds, bayes=False)
+    assert sorted(seen) == [1.0, 2.0]  # one quadrature per scale, not one at the mean 1.5
+    # half the cases at 20 %, half at 10 %: the case mean (a linear stand-in cannot tell
+    # this from the mean scale; the quadrature calls above can), and per step the two groups
+    # stay apart
+    np.testing.assert_allclose(out.irreducible_pct, 15.0)
+    assert set(np.round(np.unique(out.irreducible_step_pct[np.isfinite(
+        out.irreducible_step_pct)]), 6)) <= {10.0, 15.0, 20.0}

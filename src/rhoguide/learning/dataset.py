@@ -132,6 +132,10 @@ def build_dataset(cases: xr.Dataset, noise: bool = False, seed: int = 0) -> xr.D
         np.asarray(cases["case_index"].values) if "case_index" in cases else np.arange(n_case)
     )
     gs = np.asarray(cases["guidance_start"].values).astype(np.int64)
+    per_case = {}
+    if "rpscale" in cases and np.isfinite(np.asarray(cases["rpscale"].values, float)).any():
+        # the evaluation's bound depends on it; a mixture campaign holds several
+        per_case["rpscale"] = ("case", np.asarray(cases["rpscale"].values, dtype=np.float64))
     ds = xr.Dataset(
         {
             "features": (("case", "step", "feature"), feats.astype(np.float64)),
@@ -141,6 +145,7 @@ def build_dataset(cases: xr.Dataset, noise: bool = False, seed: int = 0) -> xr.D
             "guidance_start": ("case", gs),
             "min_altitude_m": ("case", hmin),
             "case_index": ("case", case_index),
+            **per_case,
         },
         coords={
             "feature": list(FEATURES),

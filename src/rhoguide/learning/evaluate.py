@@ -265,8 +265,17 @@ def evaluate_density(
         extra["irreducible_skipped"] = ("the data set records no perturbation scale (rpscale) "
                                         "and none was given: no ideal-predictor bound")
     if irreducible:
-        rps = float(np.nanmean(np.atleast_1d(known)))
-        per = _sampled_irreducible(rps, alt, irreducible_samples, truth_grid)  # (n, T, 39)
+        # per case: a mixture data set holds cases at several perturbation scales, each with
+        # its own bound (a single scale broadcasts)
+        scales = np.broadcast_to(np.asarray(known, dtype=np.float64).ravel()
+                                 if np.ndim(known) else np.float64(known), (n,))
+        scales = np.where(np.isfinite(scales), scales, float(np.nanmean(scales)))
+        rps = float(np.mean(scales))
+        per = np.empty((n, t_max, n_alt))
+        for r in np.unique(scales):
+            sel = scales == r
+            per[sel] = _sampled_irreducible(float(r), alt[sel], irreducible_samples,
+                                            truth_grid)  # (n_r, T, 39)
         with np.errstate(invalid="ignore", divide="ignore"):
             irr_step = np.where(valid[:, :, None], per, 0.0).sum(axis=0) / count[:, None]
         irr_step[count == 0] = np.nan
@@ -277,7 +286,11 @@ def evaluate_density(
             p_gs = per[rows, gs[rows]]
             bound = p_gs.mean(axis=0)
             alt_bins = np.arange(0.0, 140e3 + 1.0, 1e3)
-            cont = _lookup(_irreducible_table(rps, alt_bins, irreducible_samples), alt_bins, h_gs)
+            cont = np.empty((rows.size, n_alt))
+            for r in np.unique(scales[rows]):
+                sel = scales[rows] == r
+                cont[sel] = _lookup(_irreducible_table(float(r), alt_bins, irreducible_samples),
+                                    alt_bins, h_gs[sel])
             extra["irreducible_continuous_at_guidance_start_pct"] = [
                 round(float(v), 6) for v in cont.mean(axis=0)
             ]
