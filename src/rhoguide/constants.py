@@ -8,7 +8,8 @@ from __future__ import annotations
 import math
 
 #: Mars gravitational parameter [m^3/s^2]. JPL planetary constants (Konopliv et al. 2016,
-#: via JPL SSD "Planetary physical parameters"); the paper's 4.305e13 is 0.5 % high (DESIGN s.1).
+#: via JPL SSD "Planetary physical parameters"); the paper's 4.305e13 is 0.5 % high (docs/design.md
+#: s.1).
 MU_MARS: float = 4.2828e13
 #: Mars equatorial radius [m]. IAU WGCCRE 2015 (Archinal et al. 2018): 3396.19 km.
 R_MARS: float = 3396.19e3
@@ -25,7 +26,7 @@ G_EARTH: float = 9.80665
 #: [m/s^2]: 0.15 g_Earth. The paper calls guidance "if loading <= 0.15 g" and explains in its
 #: next sentence that below it the dynamic pressure is too low; the threshold is read as >=.
 ACTIVATION_LOAD: float = 0.15 * G_EARTH
-#: Specific gas constant of the Martian atmosphere (CO2-dominated) [J/(kg K)] (DESIGN s.3).
+#: Specific gas constant of the Martian atmosphere (CO2-dominated) [J/(kg K)] (docs/design.md s.3).
 R_GAS_MARS: float = 188.9
 #: Ratio of specific heats used for the normal-shock relation (paper, eq. for P02).
 GAMMA_MARS: float = 1.28

@@ -1,4 +1,4 @@
-"""The reference mission (paper Table 4, DESIGN s.1-2): entry state and target."""
+"""The reference mission (paper Table 4, docs/design.md s.1-2): entry state and target."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from rhoguide.frames import great_circle, spherical_to_cartesian
 #: Entry flight-path angle found by ``rhoguide trim`` against the built-in model's nominal
 #: atmosphere of the paper preset (dust 1.55, wave offset 2.0: the centre of Table 5; no
 #: perturbation) at 46 deg N, with perfect
-#: density knowledge, targeting a first bank sigma0 of 90 deg (DESIGN s.2). Recorded from
+#: density knowledge, targeting a first bank sigma0 of 90 deg (docs/design.md s.2). Recorded from
 #: ``rhoguide trim`` output; rerun it after changing the vehicle, the target or the atmosphere.
 TRIMMED_GAMMA0_DEG = -15.65
 
@@ -21,7 +21,8 @@ TRIMMED_GAMMA0_DEG = -15.65
 @dataclass(frozen=True)
 class Mission:
     """Entry interface and target (SI, radians). Paper Table 4; heading defaults to the
-    great-circle azimuth to the target (70.0 deg; range 7.952 deg = 471.3 km, DESIGN s.1)."""
+    great-circle azimuth to the target (70.0 deg; range 7.952 deg = 471.3 km, docs/design.md
+    s.1)."""
 
     entry_altitude: float = 130e3
     entry_speed: float = 4000.0

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike
 
 from rhoguide.constants import GAMMA_MARS, MU_MARS, R_GAS_MARS, R_MARS
 
-#: Vertical correlation length of MarsGRAM-like perturbations [m]: DESIGN s.3, fitted on the
+#: Vertical correlation length of MarsGRAM-like perturbations [m]: docs/design.md s.3, fitted on the
 #: LAT*.txt.gz files (8.1 km, constant with altitude).
 CORRELATION_LENGTH: float = 8.1e3
 

@@ -1,4 +1,4 @@
-"""Built-in stochastic Mars atmosphere following MarsGRAM's published algorithm (DESIGN s.3).
+"""Built-in stochastic Mars atmosphere, MarsGRAM's published algorithm (docs/design.md s.3).
 
 Mean: a B-spline fit of ln(DENSAV) of the real MarsGRAM 2010 files (``_mars_mean.py``, made by
 ``scripts/fit_mars_mean.py``), linear in latitude between the files' latitudes (80S .. 80N, held
@@ -11,7 +11,7 @@ z(h) with an 8.1 km correlation length, mapped through GRAM's split transform, s
 Each atmosphere is one vertical column at (latitude, longitude), realised once on TRUTH_GRID.
 Latitude selects the mean profile. Longitude is validated and recorded but does not change the
 column: the fitted files are one longitude each, and GRAM's horizontal correlation term
-(L_h = min(600, 30 + 0.01875 h^2) km) is neglected, which DESIGN s.3 finds small along the
+(L_h = min(600, 30 + 0.01875 h^2) km) is neglected, which docs/design.md s.3 finds small along the
 mission's ground track.
 """
 
@@ -39,16 +39,17 @@ from rhoguide.atmosphere.base import (
 from rhoguide.constants import DEG, KM, R_GAS_MARS
 from rhoguide.errors import ConfigError, check_range
 
-#: GRAM clips the perturbed density to [0.1, 10] x mean (DESIGN s.3).
+#: GRAM clips the perturbed density to [0.1, 10] x mean (docs/design.md s.3).
 CLIP_LOW, CLIP_HIGH = 0.1, 10.0
-#: GRAM caps the perturbation scale at 2 (DESIGN s.3).
+#: GRAM caps the perturbation scale at 2 (docs/design.md s.3).
 RPSCALE_MAX = 2.0
 #: Floor of the wave-offset multiplier (see wave_factor).
 WAVE_FLOOR = 0.1
-#: Dust optical depth range of GRAM and the paper (DESIGN s.3).
+#: Dust optical depth range of GRAM and the paper (docs/design.md s.3).
 DUST_MIN, DUST_MAX = 0.1, 3.0
 
-# Dust: measured rho(tau=3) / rho(tau=0.1) against altitude (DESIGN s.3; "~2.2 at 70-80 km").
+# Dust: measured rho(tau=3) / rho(tau=0.1) against altitude (docs/design.md s.3; "~2.2 at 70-80
+# km").
 # Interpolated with PCHIP in ln(ratio) (smooth, no overshoot), held at the end values outside
 # 0..80 km (no measurement there), and scaled in tau: ln D = (tau - 0.1) / 2.9 * ln D(3).
 _DUST_H_KM = np.array([0.0, 10.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0])
@@ -62,7 +63,7 @@ _FIT_LOW, _FIT_HIGH = float(_MEAN_KNOTS[0]), float(_MEAN_KNOTS[-1])
 
 
 def relative_sigma(altitude: ArrayLike) -> np.ndarray:
-    """GRAM's relative 1-sigma density perturbation s(h) (DESIGN s.3), ``altitude`` in m.
+    """GRAM's relative 1-sigma density perturbation s(h) (docs/design.md s.3), ``altitude`` in m.
 
     max(0.02, 0.30 exp((h - 100 km) / 35 km)) below 100 km, min(0.45, 0.30 + 0.005 (h - 100))
     (h in km) above.
@@ -76,7 +77,8 @@ def relative_sigma(altitude: ArrayLike) -> np.ndarray:
 def split_deviation(z: ArrayLike, sigma: ArrayLike, rpscale: float) -> np.ndarray:
     """Relative deviation x = rho/mean - 1 from z: rpscale z s (z >= 0), rpscale z s/(1+s) else.
 
-    The result is clipped so that 1 + x lies in [0.1, 10] (GRAM's clip, DESIGN s.3). The map is
+    The result is clipped so that 1 + x lies in [0.1, 10] (GRAM's clip, docs/design.md s.3). The
+    map is
     monotone in z, so it carries medians (not means) of z to medians of rho.
     """
     z = np.asarray(z, dtype=float)
@@ -95,7 +97,8 @@ def inverse_split_deviation(x: ArrayLike, sigma: ArrayLike, rpscale: float = 1.0
 
 
 def dust_factor(altitude: ArrayLike, dust: float) -> np.ndarray:
-    """Density multiplier of dust optical depth ``dust`` relative to tau = 0.1 (DESIGN s.3)."""
+    """Density multiplier of dust optical depth ``dust`` relative to tau = 0.1 (docs/design.md
+    s.3)."""
     hk = np.clip(np.asarray(altitude, dtype=float) / KM, _DUST_H_KM[0], _DUST_H_KM[-1])
     return np.exp((dust - DUST_MIN) / (3.0 - DUST_MIN) * _DUST_LOG(hk))
 
@@ -293,7 +296,7 @@ def gauss_markov(
 ) -> np.ndarray:
     """Stationary standard-normal first-order Gauss-Markov process on ``grid``, top down.
 
-    z_top ~ N(0, 1); z <- a z + sqrt(1 - a^2) N(0, 1), a = exp(-step / L) (DESIGN s.3).
+    z_top ~ N(0, 1); z <- a z + sqrt(1 - a^2) N(0, 1), a = exp(-step / L) (docs/design.md s.3).
     """
     e = rng.standard_normal(grid.count)
     a = math.exp(-grid.step / correlation_length)
@@ -312,7 +315,8 @@ def conditional_density(
 
     At and above ``vehicle_altitude``: the truth (``table``). Below it, with d = h_v - h:
     - with ``table.perturbation``: z(h) = z(h_v) exp(-d / L), mapped through the split transform
-      with ``table.relative_sigma`` (s(h) of DESIGN s.3 if absent) and ``table.rpscale`` around
+      with ``table.relative_sigma`` (s(h) of docs/design.md s.3 if absent) and ``table.rpscale``
+      around
       ``table.mean_density``. z(h_v) exp(-d/L) is the conditional mean (= median) of the Gauss-
       Markov z, and the transform is monotone, so this is the conditional *median* of density,
       the predictor that minimises the expected absolute (percent) error;

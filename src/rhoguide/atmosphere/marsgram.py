@@ -119,7 +119,7 @@ def profile_table(
     """Resample one profile (altitude [m], SI values) to ``grid`` as an AtmosphereTable.
 
     With a mean, ``perturbation`` is z recovered by inverting GRAM's split transform with
-    ``sigma`` (s(h) of DESIGN s.3 when the file gives none).
+    ``sigma`` (s(h) of docs/design.md s.3 when the file gives none).
     """
     order = np.argsort(altitude)
     h = np.asarray(altitude, dtype=float)[order]

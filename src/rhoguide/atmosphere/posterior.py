@@ -6,7 +6,7 @@ onboard estimator knows neither parameter: it must infer them from the same samp
 perturbation of 25-60 % (perturbation scale 2) at 65-125 km that decorrelates over 8.1 km.
 Dust then stays poorly known (posterior sd ~0.37 of its 0.1-3 range after a paper entry's
 first 60 s) and its effect grows below the vehicle (x2.4 at 50 km against x2.2 above 70 km,
-DESIGN s.3), so at 40-56 km no estimator can reach the known-parameter bound (the Bayes
+docs/design.md s.3), so at 40-56 km no estimator can reach the known-parameter bound (the Bayes
 estimate is 1.11-1.20x it on 1000 paper-dispersion cases at guidance start).
 
 ``posterior_predictive_error`` computes what can be reached: the exact posterior over a

@@ -51,7 +51,7 @@ __all__ = [
     "truth_site",
 ]
 
-#: LSTM target grid, 4..80 km every 2 km [m] (DESIGN s.5).
+#: LSTM target grid, 4..80 km every 2 km [m] (docs/design.md s.5).
 TARGET_ALTITUDES: np.ndarray = np.arange(4, 81, 2) * 1e3
 _PARAM_FIELDS = ("dust", "wave_offset", "atmosphere_seed", "rpscale", "profile_index",
                  "noise_seed")
@@ -395,7 +395,7 @@ def truth_site(mission: Any) -> tuple[float, float]:
     """Latitude, longitude [rad] at which each case's truth atmosphere is realised: the
     middle of the entry-to-target track (mean of the two end points; 46.1 N, 95.5 E for the
     reference mission). Along the track the horizontal term of GRAM's correlation is small
-    (DESIGN s.3), so one column per case suffices."""
+    (docs/design.md s.3), so one column per case suffices."""
     lat = 0.5 * (float(mission.entry_latitude) + float(mission.target_latitude))
     lon = 0.5 * (float(mission.entry_longitude) + float(mission.target_longitude))
     return lat, lon

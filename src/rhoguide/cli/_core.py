@@ -123,7 +123,7 @@ def trim(
     json_out: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
     """Find the entry flight-path angle whose first guidance sigma0 is ``--target-sigma0``
-    against the nominal atmosphere, with perfect density knowledge (DESIGN s.2)."""
+    against the nominal atmosphere, with perfect density knowledge (docs/design.md s.2)."""
     from rhoguide.errors import check_range
     from rhoguide.guidance.trim import trim_gamma0
 

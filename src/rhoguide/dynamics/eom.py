@@ -1,4 +1,4 @@
-"""Mars-fixed Cartesian equations of motion (paper eqs. 7-9, with DESIGN s.1 corrections).
+"""Mars-fixed Cartesian equations of motion (paper eqs. 7-9, with docs/design.md s.1 corrections).
 
     r' = V
     V' = -mu r / |r|^3 + L + D - 2 Omega x V - Omega x (Omega x r)

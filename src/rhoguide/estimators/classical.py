@@ -116,7 +116,8 @@ class OracleEstimator(Estimator):
 
 class IdealEstimator(Estimator):
     """The best causal estimator: the exact truth at and above the vehicle, and below it the
-    conditional expectation of the random perturbation given the profile above (DESIGN s.3-4).
+    conditional expectation of the random perturbation given the profile above (docs/design.md
+    s.3-4).
 
     Declared exception: knows the case's truth table (its mean profile, i.e. the dispersion
     parameters, and its perturbation) but uses only the part already flown through, via

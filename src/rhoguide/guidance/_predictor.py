@@ -2,7 +2,8 @@
 
 The predictor integrates the trajectory with the FNPEG energy-like variable
 e = 1/r~ - V~^2/2 as the independent variable (Lu 2014), fixed RK4 steps of at most
-``de_max`` (DESIGN s.4: 0.005 keeps the predicted range within 10 m of a fine reference), from
+``de_max`` (docs/design.md s.4: 0.005 keeps the predicted range within 10 m of a fine reference),
+from
 the current energy e0 to the final energy ef, with the bank profile linear in energy
 (paper eq. 13): |sigma(e)| = sigma0 + (e - e0)/(ef - e0) (sigma_f - sigma0).
 
@@ -12,7 +13,7 @@ Two models:
   * ``predict_rotating``: the full spherical equations with rotation (paper eq. 10), state
     (r~, lon, lat, V~, gamma, psi); z = along-track great-circle range to the target at ef.
     The heading equation uses -L sin(sigma)/cos(gamma): with the paper's Cartesian lift vector
-    a positive bank tilts lift toward r x V, to the left, so heading decreases (DESIGN s.4).
+    a positive bank tilts lift toward r x V, to the left, so heading decreases (docs/design.md s.4).
 All quantities non-dimensional: lengths / R, speeds / sqrt(g0 R), accelerations / g0.
 Density comes from an onboard log-density row on a uniform altitude grid (h0, dh) [m].
 """
@@ -252,7 +253,7 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
     Stopping rule 0: |z| <= tol (z in rad of range: 1e-6 rad = 3.4 m on Mars);
     rule 1 (paper eq. 16): |z dz/dsigma0| <= tol with z and sigma0 in radians.
     Saturation: when sigma0 sits on a bound and the Newton step points outside, the bound is
-    accepted at once (flag 2) instead of halving steps that cannot help (DESIGN s.4).
+    accepted at once (flag 2) instead of halving steps that cannot help (docs/design.md s.4).
     flag: 0 converged, 1 iteration limit / no descent, 2 saturated, 3 non-finite prediction.
     erev: per case, the energy of the planned bank reversal (>= ef: none); only the rotating
     model (model 1) sees it: in the planar model the bank sign does not enter.

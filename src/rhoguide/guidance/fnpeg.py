@@ -45,7 +45,7 @@ ADDED_FIELDS = ("lateral", "max_reversals", "lateral_margin", "lateral_bias",
 
 @dataclass(frozen=True)
 class GuidanceConfig:
-    """FNPEG parameters (paper Table 6 and DESIGN s.1, s.4). Angles in radians.
+    """FNPEG parameters (paper Table 6 and docs/design.md s.1, s.4). Angles in radians.
 
     Attributes:
         sigma_final: bank magnitude at the final energy (paper: 70 deg).
@@ -53,19 +53,20 @@ class GuidanceConfig:
             radians of central angle (default 1e-6 rad = 3.4 m); "paper" uses the paper's
             |z dz/dsigma0| <= tolerance in the paper's units, z and sigma0 in degrees
             (``kernel_tolerance``: 180/pi = 57x tighter in z than the same product in
-            radians, which accepted a 1.2 km predicted miss at guidance start: DESIGN s.1).
+            radians, which accepted a 1.2 km predicted miss at guidance start: docs/design.md s.1).
         tolerance: see ``stop_rule``.
         max_iterations: corrector iterations per call.
-        energy_step: largest predictor step in FNPEG energy (DESIGN s.4: 0.005 -> ~120 steps,
+        energy_step: largest predictor step in FNPEG energy (docs/design.md s.4: 0.005 -> ~120
+        steps,
             predicted range within 10 m of a fine reference).
         fd_step: finite-difference step for the first derivative dz/dsigma0.
         deadband_initial, deadband_final: heading-error deadband at entry and final speed,
             linear in speed (paper Table 6: 2.0 and 1.5 deg).
-        reversal_cutoff: no reversals within this range of the target [m] (DESIGN s.4).
+        reversal_cutoff: no reversals within this range of the target [m] (docs/design.md s.4).
         freeze_fraction: freeze the bank profile for the last fraction of the entry-to-final
-            energy span, where dz/dsigma0 -> 0 (DESIGN s.4).
+            energy span, where dz/dsigma0 -> 0 (docs/design.md s.4).
         activation_load: guidance runs once the sensed aerodynamic load reaches this [m/s^2]
-            (0.15 g, DESIGN s.1).
+            (0.15 g, docs/design.md s.1).
         initial_bank: bank held before guidance starts.
         rotation: use the rotation-aware predictor instead of the paper's planar one.
         ceiling: a prediction climbing above this altitude [m] is a skip-out.

@@ -1,4 +1,4 @@
-"""Trim: the entry flight-path angle for a nominal truth atmosphere (DESIGN s.2).
+"""Trim: the entry flight-path angle for a nominal truth atmosphere (docs/design.md s.2).
 
 The reference mission is feasible only in a narrow window of entry flight-path angle. The trim
 flies the entry with perfect density knowledge (the oracle estimator) through the nominal truth

@@ -1,7 +1,7 @@
 """Streaming (one step at a time) inference of a trained ``DensityLSTM`` for N cases at once.
 
 In the closed loop the LSTM state is carried forward one 1 Hz step per call for every case in
-flight (DESIGN s.5); re-running the whole sequence at each call is 100-150x dearer.
+flight (docs/design.md s.5); re-running the whole sequence at each call is 100-150x dearer.
 ``NumpyLSTMStepper`` is the one the estimator uses (no torch dispatch overhead, which dominates
 at small N); ``TorchLSTMStepper`` is kept for comparison (``benchmarks/bench_lstm.py``).
 """

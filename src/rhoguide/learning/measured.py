@@ -21,7 +21,7 @@ corrections behind it. The baseline at step t, per target altitude H (log10 rho)
   loft);
 * not yet crossed: m(H) + d_t exp(-|h_t - H| / L), the reference trend plus the current
   deviation d_t = l_t - m(h_t), decayed over the perturbation's correlation length L
-  (DESIGN s.3).
+  (docs/design.md s.3).
 
 It is causal and streams in O(targets) per step (``MeasuredBaseline.step``); the full-sequence
 version (``baseline_sequence``) runs the same step over time, so training, evaluation and the

@@ -2,10 +2,10 @@
 
 ``paper``: the paper's network and schedule (s. II, IV.C): 2 x 256 LSTM, dropout 0.2, 500 epochs,
 batch 128, 4000 train / 1000 validation cases. On this 2-core CPU that is ~60 s per epoch
-(~8 h; DESIGN s.5): meant for a GPU.
+(~8 h; docs/design.md s.5): meant for a GPU.
 
 ``quick``: fits data + training + evaluation in a few minutes on 2 CPU cores. Scaled down:
-hidden 256 -> 64 (~7x cheaper per step, DESIGN s.5), 2 layers kept (the paper's mean +
+hidden 256 -> 64 (~7x cheaper per step, docs/design.md s.5), 2 layers kept (the paper's mean +
 perturbation split; 2 x 64 costs 1.5 s per epoch, cheap enough), epochs 500 -> 60,
 split 4000/1000 -> 800/200 (a quick campaign of ~1000-1200 cases), batch 128 -> 32 (4x more
 optimiser iterations per epoch for the small training split: 25 per epoch, 1500 in all, so lr

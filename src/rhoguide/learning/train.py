@@ -6,7 +6,8 @@ Variable-length sequences are batched by **padding + mask with batches grouped b
 each epoch the training cases are sorted by length (ties broken at random), cut into
 mini-batches, each batch is truncated to its longest sequence, and the batch order is shuffled.
 Packed sequences (``pack_padded_sequence``) give the same loss but were measured 17x slower on
-CPU with torch 2.13 (DESIGN s.5), so they are not used. Because the LSTM is causal, the padded
+CPU with torch 2.13 (docs/design.md s.5), so they are not used. Because the LSTM is causal, the
+padded
 steps (which come after every valid step) never influence a valid output; the mask removes
 them from the loss.
 """
@@ -150,7 +151,8 @@ def sequence_loss(
     """Masked MSE: mean over the valid steps (t < length) and the outputs.
 
     Padding + mask rather than packed sequences: packing was measured 17x slower for
-    ``nn.LSTM`` on this CPU (DESIGN s.5), and batches grouped by length keep the padding small.
+    ``nn.LSTM`` on this CPU (docs/design.md s.5), and batches grouped by length keep the padding
+    small.
 
     Args:
         pred: (B, T, M) normalised predictions at every step.
