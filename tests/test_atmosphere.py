@@ -125,7 +125,7 @@ def test_defaults_give_fitted_mean() -> None:
 
 def test_dust_and_wave_multipliers() -> None:
     h = np.array([0, 10, 30, 40, 50, 60, 70, 80]) * KM
-    ratio = [1.06, 0.95, 1.16, 1.63, 2.39, 2.90, 2.2, 2.2]  # DESIGN s.3
+    ratio = [1.06, 0.95, 1.16, 1.63, 2.39, 2.90, 2.2, 2.2]  # docs/design.md s.3
     np.testing.assert_allclose(dust_factor(h, 3.0), ratio, rtol=1e-12)  # PCHIP hits its knots
     np.testing.assert_allclose(dust_factor(h, 0.1), 1.0, rtol=0, atol=0)
     # ln D is linear in tau: halfway in tau gives the geometric mean

@@ -379,7 +379,7 @@ def test_real_chunk_schema_and_oracle_accuracy(tmp_path):
     assert ds.sizes["case"] == 4 and ds.sizes["feature"] == 10
     assert ds["truth_density"].shape == (4, len(TARGET_ALTITUDES))
     assert (ds["status"].values == 0).all()
-    # DESIGN s.4: with perfect density the paper's dispersions stay feasible, p99 ~0.19 km;
+    # docs/design.md s.4: with perfect density the paper's dispersions stay feasible, p99 ~0.19 km;
     # 1 km leaves room for 4 draws while catching any real breakage (exponential: ~13 km).
     assert ds["miss_m"].max() < 1000.0
     length = ds["length"].values

@@ -79,7 +79,8 @@ def test_fly_out_writes_trajectory_and_figures(tmp_path: Path) -> None:
 
 def test_fly_real_marsgram_profile(marsgram_dir: Path) -> None:
     """Profile 3 of the real 60 N MarsGRAM file with the default (exponential) estimator and
-    with the oracle. Measured: oracle 0.164 km; bound 1 km (DESIGN s.4: a feasible preset)."""
+    with the oracle. Measured: oracle 0.164 km; bound 1 km (docs/design.md s.4: a feasible
+    preset)."""
     path = marsgram_dir / "LAT60N.txt.gz"
     out = invoke_json("fly", "--atmosphere", f"gram:{path}", "--seed", "3", "--json",
                       codes=(0, 3))  # 3: did not land (fly --help)
@@ -128,7 +129,8 @@ def test_bad_input_through_the_installed_entry_point() -> None:
 
 
 def test_trim_json() -> None:
-    """DESIGN s.2: the mission is feasible for gamma0 about -15.5 .. -16.2 deg; the trim aims
+    """docs/design.md s.2: the mission is feasible for gamma0 about -15.5 .. -16.2 deg; the trim
+    aims
     its first sigma0 at 90 deg, the middle of the control range, so its answer lies inside
     that window, and on the paper preset's nominal atmosphere it reproduces the committed
     default (mission.TRIMMED_GAMMA0_DEG = -15.65). Measured: -15.6495 deg, first sigma0

@@ -299,7 +299,7 @@ def test_stagnation_pressure_at_and_below_mach_one() -> None:
 def test_hypersonic_stagnation_pressure_is_094_rho_v2() -> None:
     """Hypersonic limit: with rho V^2 = g p M^2, Rayleigh's formula gives
     P02 / (rho V^2) -> [(g+1)^2 / (4 g)]^(g/(g-1)) * 2/(g+1); for g = 1.28:
-    [5.1984 / 5.12]^4.5714 * 2/2.28 = 1.0719 * 0.8772 = 0.9403 (DESIGN s.3: ~0.94).
+    [5.1984 / 5.12]^4.5714 * 2/2.28 = 1.0719 * 0.8772 = 0.9403 (docs/design.md s.3: ~0.94).
     Finite-M corrections are O((g-1)/(g M^2)): +1.6 % at M = 5, < 0.1 % at M = 20;
     so within 2 % for M >= 5."""
     k = hypersonic_pitot_factor(GAMMA_MARS)

@@ -105,12 +105,12 @@ def test_known_velocity_directions(lon, lat, gamma, psi, vdir) -> None:
 
 
 def test_reference_mission_range_and_azimuth() -> None:
-    """Paper Table 4: range 7.952 deg (DESIGN s.1: = 471.3 km); heading 70.0 deg."""
+    """Paper Table 4: range 7.952 deg (docs/design.md s.1: = 471.3 km); heading 70.0 deg."""
     m = Mission()
     s, az = m.target_range_azimuth()
     assert abs(s / DEG - 7.952) <= 0.0005  # to the paper's 3 decimals
-    assert abs(s * R_MARS / 1e3 - 471.3) <= 0.05  # to DESIGN's 0.1 km
-    assert abs(az / DEG - 70.0) <= 0.05  # to DESIGN's 0.1 deg
+    assert abs(s * R_MARS / 1e3 - 471.3) <= 0.05  # to docs/design.md s.1's 0.1 km
+    assert abs(az / DEG - 70.0) <= 0.05  # to docs/design.md s.1's 0.1 deg
     assert m.heading == az  # default heading is the azimuth to the target
     assert m.entry_spherical()[5] == az
 

@@ -102,9 +102,10 @@ def solve(navs, rows, guesses, model=0, stop_rule=0, tol=1e-6):
 @pytest.mark.parametrize("which", [0, 1])
 @pytest.mark.parametrize("sigma_deg", [0.0, 45.0, 90.0, 135.0, 180.0])
 def test_planar_predictor_energy_step(start_state, which: int, sigma_deg: float) -> None:
-    """DESIGN s.4: energy step 0.005 keeps the predicted range within 10 m of a fine (0.0005)
+    """docs/design.md s.4: energy step 0.005 keeps the predicted range within 10 m of a fine
+    (0.0005)
     reference. Measured at guidance start: 2.2 m (sigma0 180) .. 4.6 m (sigma0 0); 30 s
-    later below 1 cm. Bound 10 m (DESIGN)."""
+    later below 1 cm. Bound 10 m (docs/design.md s.4)."""
     nav = start_state[which]
     row = start_state[2]
     coarse = planar(sigma_deg * DEG, nav, row, 0.005)
@@ -157,7 +158,7 @@ def test_saturation_is_accepted_at_once(start_state, model, factor, bound) -> No
     """An onboard atmosphere much denser than the one the state was flown in predicts an
     undershoot even at full lift up: sigma0 = 0 with flag 2 (saturated); 30 % thinner, an
     overshoot even at full lift down: sigma0 = 180 deg, flag 2. Measured 2-4 predictions
-    from guesses 0/90/180 deg (DESIGN s.4: without the bound handling ~14 per call)."""
+    from guesses 0/90/180 deg (docs/design.md s.4: without the bound handling ~14 per call)."""
     nav, _, row = start_state
     guesses = np.array([0.0, 90.0, 180.0]) * DEG
     sig, z, npred, flag = solve([nav] * 3, np.tile(row + np.log(factor), (3, 1)), guesses,
@@ -169,7 +170,7 @@ def test_saturation_is_accepted_at_once(start_state, model, factor, bound) -> No
 
 
 def test_exponential_model_saturates(start_state) -> None:
-    """The paper's exponential model is 4-20x the truth at 60-100 km (DESIGN s.3): at
+    """The paper's exponential model is 4-20x the truth at 60-100 km (docs/design.md s.3): at
     guidance start it demands full lift up, accepted at once."""
     nav, _, _ = start_state
     est = ExponentialEstimator()
@@ -194,7 +195,7 @@ def test_deadband_linear_in_speed() -> None:
 
 
 def test_bank_sign_follows_heading_error(start_state) -> None:
-    """DESIGN s.4: outside the deadband sign(sigma) = sign(psi - Psi) (psi right of the
+    """docs/design.md s.4: outside the deadband sign(sigma) = sign(psi - Psi) (psi right of the
     target azimuth Psi -> turn left -> positive bank); inside it the sign is kept; no
     reversal within reversal_cutoff (10 km) of the target."""
     nav, _, row = start_state
@@ -231,11 +232,11 @@ def test_bank_sign_follows_heading_error(start_state) -> None:
 def test_oracle_lands_nominal(nominal) -> None:
     """Perfect density through the nominal built-in atmosphere with the default mission.
     Measured: 0.029 km miss (crossrange 29 m), 79 guidance calls, 2 reversals, first sigma0
-    89.96 deg, peak 7.2 g, 141 s. Bound 0.5 km (brief; DESIGN s.2 prototype: 0.2 km)."""
+    89.96 deg, peak 7.2 g, 141 s. Bound 0.5 km (brief; docs/design.md s.2 prototype: 0.2 km)."""
     _, res = nominal
     assert res.status[0] == Status.LANDED
     assert res.miss[0] < 0.5e3
-    # DESIGN s.2 orders of magnitude: ~70 calls, 2 reversals, ~7.8 g, ~140 s
+    # docs/design.md s.2 orders of magnitude: ~70 calls, 2 reversals, ~7.8 g, ~140 s
     assert 40 <= res.guidance_calls[0] <= 120
     assert res.reversals[0] <= 4
     assert 5.0 < res.peak_load_g[0] < 10.0
@@ -270,14 +271,14 @@ def batch_misses(draws):
 
 def test_oracle_lands_every_paper_draw(batch_misses) -> None:
     """Paper dispersions, seeds 1..20 (case 0), one batch. Measured: mean 0.111 km, max
-    0.204 km. Bound 1 km on every case (brief; DESIGN s.4 prototype: p99 0.19 km)."""
+    0.204 km. Bound 1 km on every case (brief; docs/design.md s.4 prototype: p99 0.19 km)."""
     miss = batch_misses["oracle"]
     assert miss.shape == (20,)
     assert np.all(miss < 1e3), miss
 
 
 def test_exponential_misses_by_km_and_fading_memory_does_better(batch_misses) -> None:
-    """DESIGN s.4: the exponential model's bias gives ~10-14 km; the fading-memory filter
+    """docs/design.md s.4: the exponential model's bias gives ~10-14 km; the fading-memory filter
     (beta 0.9) corrects much of it. Measured on the same 20 draws: exponential mean 12.3 km
     (10.2 .. 14.9), fading memory mean 1.35 km (0.08 .. 3.97). Asserted: every exponential
     miss in 5..20 km with mean 8..16 km; fading memory better on every draw and its mean
@@ -302,7 +303,8 @@ def test_rotation_aware_predictor_lands_oracle(nominal) -> None:
 
 def test_trim_hits_target_sigma0() -> None:
     """trim_gamma0 on the nominal atmosphere: first sigma0 within 0.5 deg of 90 deg, gamma0 in
-    DESIGN s.2's feasible window -15.5 .. -16.2 deg and equal to the mission default (-15.65)
+    docs/design.md s.2's feasible window -15.5 .. -16.2 deg and equal to the mission default
+    (-15.65)
     to the bisection tolerance plus the default's 2-decimal rounding. Measured: -15.6495 deg,
     first sigma0 90.03 deg, nominal miss 30 m, 15 trials."""
     res = trim_gamma0(nominal_truth("paper"))

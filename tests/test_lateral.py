@@ -62,7 +62,7 @@ def test_predicted_crossrange_matches_flown_without_reversals(truth) -> None:
     predicted on the line sigma0 -> sigma_f solved at guidance start but re-solved every
     second in flight (the planar longitudinal predictor ignores rotation, so sigma0 drifts
     by a few degrees; near 90 deg |sin sigma| changes by well under 1 %), (b) the 0.005
-    energy step (DESIGN s.4: under 10 m in range; similar laterally), (c) the 1 Hz
+    energy step (docs/design.md s.4: under 10 m in range; similar laterally), (c) the 1 Hz
     zero-order hold of the flown bank against the predictor's continuous profile, and
     (d) the frame: the flight's crossrange is measured from the entry-to-target great
     circle, the prediction from the line through the target along the final heading (the

@@ -252,7 +252,7 @@ def test_checkpoint_without_inputs_field_loads_as_measured(ds, tmp_path):
 def test_numpy_stepper_matches_full_sequence(ds, dtype, inputs, baseline):
     # The reference is torch's float32 full-sequence forward, so either NumPy precision
     # differs by float32 rounding only: measured <= 2e-7 in eta (eta ~ 1.5) over 300 steps for
-    # the trained quick model (DESIGN s.5: 3e-6). 1e-5 (the required match) is a 50x margin.
+    # the trained quick model (docs/design.md s.5: 3e-6). 1e-5 (the required match) is a 50x margin.
     tol = 1e-5
     m = _model(ds, hidden=32, inputs=inputs, baseline=baseline)
     n = 6

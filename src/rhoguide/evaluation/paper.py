@@ -1,8 +1,8 @@
 """Published values of Rataczak, Amato & McMahon (2023), for side-by-side comparison.
 
 Source: J. A. Rataczak, D. Amato, J. W. McMahon, "Density Estimation for Entry Guidance
-Problems using Deep Learning", AIAA (2023); local copy
-``shared/reference/rataczak2023-density-estimation-for-entry-guidance.tex``.
+Problems using Deep Learning", AIAA (2023) (see ``CITATION.cff``); the values were read from
+the manuscript's tables.
 Table 7 ("Statistics for terminal range-to-go magnitude for each density estimation method",
 ``tab:s_stats``) and Table 9 (the same with noisy measurements, ``tab:s_stats_noisy``), each
 from 5000-case Monte Carlo simulations. Values in km, as printed (2 decimals).
