@@ -1,8 +1,9 @@
 """The shipped model is a trained model (issue 15 item 4).
 
 On 24 fixed draws of the paper's dispersions (campaign seed 0, cases 0-23) the shipped quick
-model was measured at 0.42 km mean miss (max 0.83 km) and the fading-memory filter at 1.40 km
-(max 5.0 km). The bar, 0.7 km mean and 1.5 km max, leaves the model a 1.7x margin and is
+model was measured at 0.44 km mean miss (max 0.81 km; the model trained on the paper's
+dispersions alone: 0.42 / 0.83) and the fading-memory filter at 1.40 km (max 5.0 km). The
+bar, 0.7 km mean and 1.5 km max, leaves the model a 1.6x margin and is
 itself checked to be out of the filter's reach, so a filter (or an untrained network) in the
 model's place fails it. The draws are fixed, so the numbers change only with the code.
 """

@@ -56,12 +56,23 @@ class StudyPreset:
         return d
 
 
+#: The quick preset's training dispersions (the shipped model's): a three-way mixture of the
+#: paper's Table 5, the same with the thermal-structure knob, and the latter at perturbation
+#: scale 1. The knob is what lets the network meet other sites and seasons
+#: (``docs/robustness.md`` s.5); the plain paper third keeps the paper's own distribution in.
+TRAINING_DISPERSIONS = (
+    "mix:paper"
+    "|uniform:dust=0.1..3,wave=1.5..2.5,rpscale=2,thermal=-0.3..0.15,thermal_sd=0.08"
+    "|uniform:dust=0.1..3,wave=1.5..2.5,rpscale=1,thermal=-0.3..0.15,thermal_sd=0.08")
+
+
 def _quick() -> StudyPreset:
     train = TrainConfig(epochs=250, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2,
                         dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=1,
                         inputs="deviation", baseline="measured")
     cur = CurriculumConfig(cases=2000, seed=100, train=train, retrain_epochs=60,
-                           max_iterations=5, min_iterations=2, tolerance=0.03)
+                           max_iterations=5, min_iterations=2, tolerance=0.03,
+                           dispersions=TRAINING_DISPERSIONS)
     return StudyPreset("quick", cur, compare_cases=2000, noisy_epochs=40,
                        density_test_cases=200)
 
