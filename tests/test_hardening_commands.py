@@ -101,7 +101,11 @@ def test_evaluate_density_subset(tmp_path):
 
 
 def test_curriculum_command_hands_over_its_options(tmp_path, monkeypatch):
+    # imported before the patch: the command imports rhoguide.reproduce, which binds
+    # run_curriculum by name at its first import and would otherwise keep the recorder for
+    # every later test (test_study's reproduction then finds no curriculum state)
     import rhoguide.learning.curriculum as cur
+    import rhoguide.reproduce  # noqa: F401
     from rhoguide.learning.curriculum import CurriculumResult
 
     seen = {}
