@@ -11,7 +11,7 @@ resuming a finished campaign, that did not exit 0).
 
     .venv/bin/python scripts/bad_inputs.py [--out docs/hardening-table.md] [-k SUBSTRING]
 
-Needs the MarsGRAM samples under ``../shared/data/marsgram`` for the GRAM rows (skipped
+Needs real MarsGRAM output (folder ``$RHOGUIDE_SHARED/data/marsgram``) for the GRAM rows (skipped
 without them). About 15 minutes on a busy 2-core machine, mostly interpreter and torch start-up.
 """
 

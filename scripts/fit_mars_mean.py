@@ -1,6 +1,6 @@
 """Fit the built-in Mars mean density profile to the real MarsGRAM output.
 
-Reads ``../shared/data/marsgram/LAT*.txt.gz`` (MarsGRAM 2010 via AMAT, see that folder's README),
+Reads the real MarsGRAM 2010 ``LAT*.txt.gz`` files (a DATA_DIR argument; docs/design.md s.3),
 takes the mean density ``DENSAV`` of each latitude file (identical in all 200 profiles of a file to
 1e-13 in log), and fits ``ln(DENSAV)`` against altitude with a least-squares cubic B-spline, knots
 every 5 km from -5 to 150 km (34 coefficients per latitude; max |error| in ln rho about 0.023,

@@ -72,9 +72,9 @@ def test_head_learns_heteroscedastic_spread_and_holds_out_of_sample() -> None:
         # the nominal +-5 points of the acceptance criterion
         assert band["cover68_all"] == pytest.approx(0.68, abs=0.05)
         assert band["cover95_all"] == pytest.approx(0.95, abs=0.05)
-    from rhoguide.learning.uncertainty import _log_sigma
+    from rhoguide.learning.uncertainty import log_sigma
 
-    fitted = np.exp(_log_sigma(model, test.hidden))[:, 0]
+    fitted = np.exp(log_sigma(model, test.hidden))[:, 0]
     big = test.hidden[:, 0] > 0.3  # away from the step at 0, which a linear head smooths
     small = test.hidden[:, 0] < -0.3
     assert np.median(fitted[big]) > 2.0 * np.median(fitted[small])  # true ratio 4

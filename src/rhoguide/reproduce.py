@@ -285,21 +285,21 @@ def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
     own mean), fit its density bands on all of them (``rhoguide.learning.uncertainty``) and
     write ``out/model.pt`` and ``out/bands.json`` (in-sample coverage, and with two or more
     real sources their leave-one-source-out coverage)."""
+    from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions
+    from rhoguide.guidance.trim import trim_gamma0
     from rhoguide.learning.dataset import build_dataset
-    from rhoguide.learning.model import load_checkpoint, save_checkpoint
+    from rhoguide.learning.model import load_checkpoint
     from rhoguide.learning.uncertainty import (
         coverage,
         fit_and_calibrate,
         leave_one_source_out,
+        save_banded,
         spread_samples,
     )
 
     plan = [(n, d, s, None) for n, d, s in BAND_SOURCES]
     for src in sources:
         spec = src if src.startswith("gram:") else f"gram:{src}"
-        from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions
-        from rhoguide.guidance.trim import trim_gamma0
-
         n = min(preset.density_test_cases, gram_profile_count(parse_dispersions(spec)))
         g0 = float(trim_gamma0(nominal_truth(spec)).gamma0)
         plan.append((Path(spec[5:]).name.split(".")[0], spec, 2, (n, g0)))
@@ -325,14 +325,7 @@ def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
     if sum(not n.startswith("builtin") for n in samples) >= 2:
         report["leave_one_source_out"] = leave_one_source_out(
             net, samples, never_held=lambda n: n.startswith("builtin"))
-    keep = {k: v for k, v in meta.items()
-            if k not in ("model_config", "format", "format_version", "state_dict",
-                         "training_config", "history", "epoch", "optimizer_state",
-                         "rhoguide_version", "torch_version")}
-    keep["spread_calibration"] = {"sources": [p[0] for p in plan]}
-    path = save_checkpoint(out / "model.pt", fitted, config=meta.get("training_config", {}),
-                           history=meta.get("history", {}), epoch=int(meta.get("epoch", 0)),
-                           **keep)
+    path = save_banded(out / "model.pt", fitted, meta, {"sources": [p[0] for p in plan]})
     write_json_atomic(out / "bands.json", report)
     return path
 

@@ -48,12 +48,13 @@ def calibrate_cmd(
     """Fit the LSTM's spread head and its 68 % / 95 % band multipliers on flights of several
     sources (each weighted equally) and report the band coverage per altitude band."""
     from rhoguide.learning.dataset import open_dataset
-    from rhoguide.learning.model import load_checkpoint, save_checkpoint
+    from rhoguide.learning.model import load_checkpoint
     from rhoguide.learning.uncertainty import (
         coverage,
         coverage_table,
         fit_and_calibrate,
         leave_one_source_out,
+        save_banded,
         spread_samples,
     )
 
@@ -72,14 +73,7 @@ def calibrate_cmd(
         report["leave_one_source_out"] = leave_one_source_out(
             net, samples, never_held=lambda n: n.startswith("builtin"))
     if out is not None:
-        keep = {k: v for k, v in meta.items()
-                if k not in ("model_config", "format", "format_version", "state_dict",
-                             "training_config", "history", "epoch", "optimizer_state",
-                             "rhoguide_version", "torch_version")}
-        keep["spread_calibration"] = {"sources": report["sources"], "stride": stride}
-        save_checkpoint(out, fitted, config=meta.get("training_config", {}),
-                        history=meta.get("history", {}), epoch=int(meta.get("epoch", 0)),
-                        **keep)
+        save_banded(out, fitted, meta, {"sources": report["sources"], "stride": stride})
         report["out"] = str(out)
     if json_out:
         emit_json(report)

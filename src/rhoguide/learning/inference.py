@@ -15,6 +15,7 @@ import numpy as np
 
 from rhoguide.learning.measured import MeasuredBaseline, log_density_to_eta
 from rhoguide.learning.model import DensityLSTM, model_inputs
+from rhoguide.learning.uncertainty import LOG_SIGMA_MAX, LOG_SIGMA_MIN, SpreadExtraState
 
 
 def _sigmoid(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -64,8 +65,6 @@ class NumpyLSTMStepper:
             self._b_sig = head.bias.detach().cpu().double().numpy()
             self.q68 = model.spread_q68.cpu().numpy().astype(np.float64)
             self.q95 = model.spread_q95.cpu().numpy().astype(np.float64)
-            from rhoguide.learning.uncertainty import SpreadExtraState
-
             self._extra = SpreadExtraState(model.spread_reference())
         self.reset(0)
 
@@ -89,8 +88,6 @@ class NumpyLSTMStepper:
                 self._spread(np.zeros((1, self.hidden), self.dtype), np.zeros((1, 4))), (n, 1))
 
     def _spread(self, top: np.ndarray, extra: np.ndarray) -> np.ndarray:
-        from rhoguide.learning.uncertainty import LOG_SIGMA_MAX, LOG_SIGMA_MIN
-
         phi = np.concatenate([top.astype(np.float64), extra], axis=1)
         ls = phi @ self._w_sig + self._b_sig
         return np.clip(ls, LOG_SIGMA_MIN, LOG_SIGMA_MAX)

@@ -291,22 +291,12 @@ class DensityLSTM(nn.Module):
         """The reference trend the spread head's deviation features use (None without one)."""
         return self._reference_numpy()
 
-    def predict_with_spread(
-        self, x_raw: torch.Tensor | np.ndarray, lengths: torch.Tensor | np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(eta, ln sigma, phi) at every step, float64 NumPy arrays (B, T, n_outputs) and
-        (B, T, hidden + 4): sigma is the spread head's 1-sigma of the ln-density error, phi its
-        inputs (raises for a model without a spread head); NaN at padded steps with
-        ``lengths``."""
-        from rhoguide.learning.uncertainty import (
-            LOG_SIGMA_MAX,
-            LOG_SIGMA_MIN,
-            spread_extra_sequence,
-        )
+    def spread_features(self, x_raw: torch.Tensor | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(eta, phi) at every step of raw sequences (B, T, n_features), float64 NumPy: the
+        profile and the spread head's inputs (B, T, hidden + 4), the last layer's output and
+        the ``SPREAD_EXTRA`` features. Needs no spread head (it is what one is fitted on)."""
+        from rhoguide.learning.uncertainty import spread_extra_sequence
 
-        if self.spread_head is None:
-            raise ValueError("this model has no spread head (fit one with "
-                             "rhoguide.learning.uncertainty.fit_spread)")
         xr_ = np.asarray(x_raw.detach().cpu().numpy() if isinstance(x_raw, torch.Tensor)
                          else x_raw, dtype=np.float64)
         with torch.inference_mode():
@@ -315,17 +305,29 @@ class DensityLSTM(nn.Module):
             if self.config.baseline != "none":
                 y = y + torch.as_tensor(self.baseline_eta(xr_), dtype=torch.float64,
                                         device=y.device)
-            phi = np.concatenate([hid.double().cpu().numpy(),
-                                  spread_extra_sequence(xr_, self.spread_reference())], axis=-1)
-            w = self.spread_head.weight.detach().double().cpu().numpy()
-            b = self.spread_head.bias.detach().double().cpu().numpy()
-            eta = y.cpu().numpy()
-        log_sigma = np.clip(phi @ w.T + b, LOG_SIGMA_MIN, LOG_SIGMA_MAX)
-        h = phi
+            eta, hid_np = y.cpu().numpy(), hid.double().cpu().numpy()
+        phi = np.concatenate([hid_np, spread_extra_sequence(xr_, self.spread_reference())],
+                             axis=-1)
+        return eta, phi
+
+    def predict_with_spread(
+        self, x_raw: torch.Tensor | np.ndarray, lengths: torch.Tensor | np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(eta, ln sigma, phi) at every step, float64 NumPy arrays (B, T, n_outputs) and
+        (B, T, hidden + 4): sigma is the spread head's 1-sigma of the ln-density error, phi its
+        inputs (raises for a model without a spread head); NaN at padded steps with
+        ``lengths``."""
+        from rhoguide.learning.uncertainty import log_sigma
+
+        if self.spread_head is None:
+            raise ValueError("this model has no spread head (fit one with "
+                             "rhoguide.learning.uncertainty.fit_spread)")
+        eta, phi = self.spread_features(x_raw)
+        ls = log_sigma(self, phi)
         if lengths is not None:
             pad = np.arange(eta.shape[1])[None, :] >= np.asarray(lengths)[:, None]
-            eta[pad], log_sigma[pad], h[pad] = np.nan, np.nan, np.nan
-        return eta, log_sigma, h
+            eta[pad], ls[pad], phi[pad] = np.nan, np.nan, np.nan
+        return eta, ls, phi
 
 
 # -- checkpoints --------------------------------------------------------------------------------

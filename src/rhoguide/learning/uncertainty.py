@@ -23,8 +23,10 @@ out); ``rhoguide calibrate`` runs both from the command line.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -160,8 +162,6 @@ def spread_samples(model: Any, dataset: xr.Dataset, stride: int = 5, batch_size:
     """Fly the frozen network over ``dataset`` (from ``build_dataset``) and collect its errors
     at every ``stride``-th step from each case's guidance start (step 0 when guidance never
     started) to its last step."""
-    import torch
-
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
     model.eval()
@@ -170,28 +170,20 @@ def spread_samples(model: Any, dataset: xr.Dataset, stride: int = 5, batch_size:
     gs = np.maximum(np.asarray(dataset["guidance_start"].values).astype(np.int64), 0)
     ln_rho = np.log(np.asarray(dataset["truth_density"].values, dtype=np.float64))
     errs, hids, sigs, aheads = [], [], [], []
-    with torch.inference_mode():
-        for b in range(0, feats.shape[0], batch_size):
-            idx = np.arange(b, min(b + batch_size, feats.shape[0]))
-            tb = int(lengths[idx].max())
-            x = feats[idx, :tb]
-            hid_t = model.hidden_states(model.normalise_features(x))
-            eta = model.denormalise_targets(model.head(hid_t))
-            if model.config.baseline != "none":
-                eta = eta + torch.as_tensor(model.baseline_eta(x), dtype=torch.float64)
-            eta_np = eta.cpu().numpy()
-            hid = np.concatenate([hid_t.double().cpu().numpy(),
-                                  spread_extra_sequence(x, model.spread_reference())], axis=-1)
-            ls = _log_sigma(model, hid) if model.spread_head is not None else None
-            for k, i in enumerate(idx):
-                steps = np.arange(min(gs[i], lengths[i] - 1), lengths[i], stride)
-                e = np.maximum(eta_np[k, steps], 0.0)
-                errs.append(-(e * e) * _LN10 - ln_rho[i][None, :])
-                hids.append(hid[k, steps])
-                sigs.append(ls[k, steps] if ls is not None
-                            else np.full((steps.size, ln_rho.shape[1]), np.nan))
-                h_veh = feats[i, steps, 0] - R_MARS
-                aheads.append(TARGET_ALTITUDES_M[None, :] < h_veh[:, None])
+    for b in range(0, feats.shape[0], batch_size):
+        idx = np.arange(b, min(b + batch_size, feats.shape[0]))
+        tb = int(lengths[idx].max())
+        eta_np, hid = model.spread_features(feats[idx, :tb])
+        ls = log_sigma(model, hid) if model.spread_head is not None else None
+        for k, i in enumerate(idx):
+            steps = np.arange(min(gs[i], lengths[i] - 1), lengths[i], stride)
+            e = np.maximum(eta_np[k, steps], 0.0)
+            errs.append(-(e * e) * _LN10 - ln_rho[i][None, :])
+            hids.append(hid[k, steps])
+            sigs.append(ls[k, steps] if ls is not None
+                        else np.full((steps.size, ln_rho.shape[1]), np.nan))
+            h_veh = feats[i, steps, 0] - R_MARS
+            aheads.append(TARGET_ALTITUDES_M[None, :] < h_veh[:, None])
     error = np.concatenate(errs)
     n = error.shape[0]
     return SpreadSamples(error, np.concatenate(hids), np.concatenate(sigs),
@@ -257,12 +249,14 @@ def fit_spread(model: Any, samples: Sequence[SpreadSamples], l2: float = 1e-3,
         head.weight.copy_(torch.as_tensor(w_fit, dtype=head.weight.dtype))
         head.bias.copy_(torch.as_tensor(b_fit, dtype=head.bias.dtype))
     for s in samples:
-        s.log_sigma = _log_sigma(model, s.hidden)
+        s.log_sigma = log_sigma(model, s.hidden)
     sig = np.exp(_pool(samples).log_sigma)
     return {"nll": final, "mean_sigma": float(np.mean(sig))}
 
 
-def _log_sigma(model: Any, hidden: np.ndarray) -> np.ndarray:
+def log_sigma(model: Any, hidden: np.ndarray) -> np.ndarray:
+    """The spread head's ln sigma (..., M) at its inputs ``hidden`` (..., H + 4), clipped to
+    [LOG_SIGMA_MIN, LOG_SIGMA_MAX]."""
     w = model.spread_head.weight.detach().double().cpu().numpy()
     b = model.spread_head.bias.detach().double().cpu().numpy()
     return np.clip(hidden @ w.T + b, LOG_SIGMA_MIN, LOG_SIGMA_MAX)
@@ -307,7 +301,7 @@ def coverage(model: Any, samples: SpreadSamples) -> dict[str, Any]:
     sampled target altitudes and over those ahead of (below) the vehicle only."""
     if model.spread_head is None:
         raise ValueError("this model has no spread head")
-    ls = _log_sigma(model, samples.hidden)
+    ls = log_sigma(model, samples.hidden)
     sig = np.exp(ls)
     q68 = model.spread_q68.cpu().numpy()
     q95 = model.spread_q95.cpu().numpy()
@@ -374,3 +368,18 @@ def coverage_table(rows: Sequence[Mapping[str, Any]]) -> str:
                  for b in r["bands"]]
         lines.append(f"| {r.get('held_out', r.get('source', ''))} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def save_banded(path: str | os.PathLike[str], model: Any, meta: Mapping[str, Any],
+                calibration: Mapping[str, Any]) -> Path:
+    """Write a calibrated ``model`` as a checkpoint carrying the metadata ``meta`` of the one
+    it came from (training config, history, split, best epoch) and ``spread_calibration``."""
+    from rhoguide.learning.model import save_checkpoint
+
+    regenerated = ("model_config", "format", "format_version", "state_dict", "training_config",
+                   "history", "epoch", "optimizer_state", "rhoguide_version", "torch_version")
+    keep = {k: v for k, v in meta.items() if k not in regenerated}
+    keep["spread_calibration"] = dict(calibration)
+    return save_checkpoint(path, model, config=meta.get("training_config", {}),
+                           history=meta.get("history", {}), epoch=int(meta.get("epoch", 0)),
+                           **keep)
