@@ -130,16 +130,61 @@ def _row_interp(table: np.ndarray, h0: float, dh: float, h: np.ndarray) -> np.nd
 
 
 def measure(x: np.ndarray, bank: np.ndarray, logrho: np.ndarray, logp: np.ndarray,
-            sound: np.ndarray, h0: float, dh: float, vehicle: Vehicle) -> np.ndarray:
-    """The noiseless measurement rows (N, 10) of Mars-fixed states x (N, 6)."""
+            sound: np.ndarray, h0: float, dh: float, vehicle: Vehicle,
+            aero: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """The noiseless measurement rows (N, 10) of Mars-fixed states x (N, 6); ``aero``: the
+    per-row truth (ballistic coefficient [kg/m^2], L/D) where they differ from ``vehicle``."""
     sph = cartesian_to_spherical(x)
     h = sph[:, 0] - R_MARS
     rho = np.exp(_row_interp(logrho, h0, dh, h))
     p = np.exp(_row_interp(logp, h0, dh, h))
     a = _row_interp(sound, h0, dh, h)
-    acc = sensed_acceleration(x, bank, rho, vehicle.ballistic_coefficient, vehicle.lift_to_drag)
+    if aero is None:
+        acc = sensed_acceleration(x, bank, rho, vehicle.ballistic_coefficient,
+                                  vehicle.lift_to_drag)
+    else:  # per-row coefficients: L/D as a column so that it scales each row's lift
+        acc = sensed_acceleration(x, bank, rho, aero[0], aero[1][:, None])  # type: ignore[arg-type]
     p02 = stagnation_pressure(p, sph[:, 3] / a)
     return np.concatenate([sph, acc, np.log10(p02)[:, None]], axis=1)
+
+
+def _truth_aero(vehicles: Sequence[Vehicle] | None, n: int
+                ) -> tuple[tuple[np.ndarray, np.ndarray] | None,
+                           list[tuple[float, float, np.ndarray]] | None]:
+    """Per-case (ballistic coefficient, L/D) arrays and the groups of cases that share them
+    (``(beta, L/D, indices)``), or (None, None) without per-case vehicles."""
+    if vehicles is None:
+        return None, None
+    if len(vehicles) != n:
+        raise ConfigError(f"vehicles holds {len(vehicles)} vehicles for {n} cases")
+    beta = np.array([float(v.ballistic_coefficient) for v in vehicles])
+    ld = np.array([float(v.lift_to_drag) for v in vehicles])
+    groups: dict[tuple[float, float], list[int]] = {}
+    for i, key in enumerate(zip(beta.tolist(), ld.tolist(), strict=True)):
+        groups.setdefault(key, []).append(i)
+    return (beta, ld), [(b, q, np.array(idx)) for (b, q), idx in groups.items()]
+
+
+def _propagate_groups(groups: list[tuple[float, float, np.ndarray]], x: np.ndarray,
+                      bank: np.ndarray, status: np.ndarray, logrho: np.ndarray, h0: float,
+                      dh: float, settings: SimulationSettings, nsub: int, ef: float,
+                      peak: np.ndarray, t: float, t_final: np.ndarray,
+                      heating: eom.HeatingRecord) -> None:
+    """``propagate`` once per group of cases that share a truth vehicle (the kernel takes one
+    ballistic coefficient and L/D), writing each group's state back in place."""
+    for beta, ld, idx in groups:
+        idx = idx[status[idx] == eom.RUNNING]
+        if idx.size == 0:
+            continue
+        xs, st, pk, tf = x[idx], status[idx], peak[idx], t_final[idx]
+        sub = eom.HeatingRecord(heating.nose_radius, heating.peak_heat_rate[idx],
+                                heating.heat_load[idx], heating.peak_dynamic_pressure[idx])
+        propagate(xs, bank[idx], st, logrho[idx], h0, dh, beta, ld, settings.dt, nsub, ef,
+                  settings.floor, settings.ceiling, pk, t, tf, settings.max_time, sub)
+        x[idx], status[idx], peak[idx], t_final[idx] = xs, st, pk, tf
+        heating.peak_heat_rate[idx] = sub.peak_heat_rate
+        heating.heat_load[idx] = sub.heat_load
+        heating.peak_dynamic_pressure[idx] = sub.peak_dynamic_pressure
 
 
 def target_plane(mission: Mission, lon: np.ndarray, lat: np.ndarray):
@@ -162,8 +207,16 @@ def simulate(
     noise_seeds: Sequence[int] | None = None,
     settings: SimulationSettings | None = None,
     record: bool = False,
+    entry_states: np.ndarray | None = None,
+    vehicles: Sequence[Vehicle] | None = None,
 ) -> SimulationResult:
-    """Fly ``len(truth)`` guided entries in lock step; case i flies truth[i]."""
+    """Fly ``len(truth)`` guided entries in lock step; case i flies truth[i].
+
+    ``entry_states`` (N, 6), Mars-fixed Cartesian: each case's entry state (default: the
+    mission's for all). ``vehicles``: each case's truth vehicle (its ballistic coefficient and
+    L/D enter the dynamics and the sensed acceleration; default ``vehicle`` for all). Guidance
+    and the estimator always get the nominal ``mission`` and ``vehicle``: dispersed entry
+    states and vehicles are truth quantities the flight software does not know."""
     settings = settings or SimulationSettings()
     n = len(truth)
     if n == 0:
@@ -186,7 +239,13 @@ def simulate(
     estimator.reset(n, EstimatorContext(vehicle, truth if estimator.needs_truth else None,
                                         guidance.activation_load))
 
-    x = np.tile(mission.entry_cartesian(), (n, 1))
+    if entry_states is None:
+        x = np.tile(mission.entry_cartesian(), (n, 1))
+    else:
+        x = np.array(entry_states, dtype=float)
+        if x.shape != (n, 6):
+            raise ConfigError(f"entry_states has shape {x.shape}; expected ({n}, 6)")
+    aero, groups = _truth_aero(vehicles, n)
     status = np.full(n, eom.RUNNING, dtype=np.int64)
     peak = np.zeros(n)
     heating = eom.HeatingRecord.zeros(n, vehicle.nose_radius)
@@ -214,7 +273,8 @@ def simulate(
         ridx = np.flatnonzero(running)
         meas = np.full((n, N_FEATURES), np.nan)
         meas[ridx] = measure(x[ridx], fnpeg.bank[ridx], logrho[ridx], logp[ridx], sound[ridx],
-                             h0, dh, vehicle)
+                             h0, dh, vehicle,
+                             None if aero is None else (aero[0][ridx], aero[1][ridx]))
         seen = meas
         if rngs is not None:
             seen = meas.copy()
@@ -246,9 +306,13 @@ def simulate(
                 rec["density_onboard"][cidx, k] = np.exp(_row_interp(
                     np.asarray(od.log_density)[cidx], g.start, g.step, meas[cidx, 0] - R_MARS))
         length[ridx] = k + 1
-        propagate(x, fnpeg.bank, status, logrho, h0, dh, vehicle.ballistic_coefficient,
-                  vehicle.lift_to_drag, settings.dt, nsub, ef, settings.floor, settings.ceiling,
-                  peak, t, t_final, settings.max_time, heating)
+        if groups is None:
+            propagate(x, fnpeg.bank, status, logrho, h0, dh, vehicle.ballistic_coefficient,
+                      vehicle.lift_to_drag, settings.dt, nsub, ef, settings.floor,
+                      settings.ceiling, peak, t, t_final, settings.max_time, heating)
+        else:
+            _propagate_groups(groups, x, fnpeg.bank, status, logrho, h0, dh, settings, nsub, ef,
+                              peak, t, t_final, heating)
         t += settings.guidance_period
 
     status[status == eom.RUNNING] = eom.TIMEOUT

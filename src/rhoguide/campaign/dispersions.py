@@ -42,11 +42,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from rhoguide.campaign.entry import ENTRY_FIELDS, EntryDispersions
 from rhoguide.errors import ConfigError, check_range
 
 if TYPE_CHECKING:
@@ -273,6 +275,8 @@ class CaseParams:
         thermal_sd: standard deviation of the thermal structure [-] (NaN for gram).
         thermal_seed: seed of the thermal structure (-1 for gram).
         component: mixture component flown (``mix:``), else -1.
+        entry_offsets: offsets of the entry state and vehicle (``campaign.entry``; SI), by
+            field of ``ENTRY_FIELDS``; empty without entry dispersions.
     """
 
     case_index: int
@@ -287,10 +291,14 @@ class CaseParams:
     thermal_sd: float = 0.0
     thermal_seed: int = 0
     component: int = -1
+    entry_offsets: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
 
-def draw(spec: DispersionSpec, campaign_seed: int, case_index: int) -> CaseParams:
-    """Draw case ``case_index`` from ``np.random.default_rng([campaign_seed, case_index])``."""
+def draw(spec: DispersionSpec, campaign_seed: int, case_index: int,
+         entry: EntryDispersions | None = None) -> CaseParams:
+    """Draw case ``case_index`` from ``np.random.default_rng([campaign_seed, case_index])``;
+    with ``entry`` also its entry-state and vehicle offsets (drawn after every other
+    variate: ``campaign.entry``)."""
     if campaign_seed < 0 or case_index < 0:
         raise ConfigError(f"seed and case index must be >= 0, got {campaign_seed}, {case_index}")
     rng = np.random.default_rng([int(campaign_seed), int(case_index)])
@@ -302,14 +310,18 @@ def draw(spec: DispersionSpec, campaign_seed: int, case_index: int) -> CaseParam
     u_scale = float(rng.random())
     u_thermal = float(rng.random())
     thermal_seed = int(rng.integers(0, 2**31 - 1))
+    offsets: dict[str, float] = {}
+    if entry is not None and entry.active:
+        offsets = entry.offsets(rng.random(len(ENTRY_FIELDS)))
     if spec.kind == "mix":
         k = len(spec.components)
         comp = spec.components[case_index % k]
         sub = _draw_values(comp, case_index, case_index // k, u_dust, u_wave, atmosphere_seed,
                            noise_seed, u_scale, u_thermal, thermal_seed)
-        return dataclasses.replace(sub, component=int(case_index % k))
-    return _draw_values(spec, case_index, case_index, u_dust, u_wave, atmosphere_seed,
-                        noise_seed, u_scale, u_thermal, thermal_seed)
+        return dataclasses.replace(sub, component=int(case_index % k), entry_offsets=offsets)
+    sub = _draw_values(spec, case_index, case_index, u_dust, u_wave, atmosphere_seed,
+                       noise_seed, u_scale, u_thermal, thermal_seed)
+    return dataclasses.replace(sub, entry_offsets=offsets) if offsets else sub
 
 
 def _draw_values(spec: DispersionSpec, case_index: int, profile: int, u_dust: float,
@@ -328,10 +340,10 @@ def _draw_values(spec: DispersionSpec, case_index: int, profile: int, u_dust: fl
                       thermal_seed if spec.thermal_active else 0)
 
 
-def draw_many(spec: DispersionSpec, campaign_seed: int, case_indices: range | list[int]
-              ) -> list[CaseParams]:
+def draw_many(spec: DispersionSpec, campaign_seed: int, case_indices: range | list[int],
+              entry: EntryDispersions | None = None) -> list[CaseParams]:
     """:func:`draw` for several indices (identical to drawing them one by one)."""
-    return [draw(spec, campaign_seed, int(i)) for i in case_indices]
+    return [draw(spec, campaign_seed, int(i), entry) for i in case_indices]
 
 
 @functools.lru_cache(maxsize=4)

@@ -33,6 +33,7 @@ from rhoguide.campaign.dispersions import (
     truth_source_hash,
     truth_table,
 )
+from rhoguide.campaign.entry import ENTRY_FIELDS, EntryDispersions
 from rhoguide.campaign.executors import Backend, execute
 from rhoguide.errors import ConfigError
 
@@ -125,6 +126,10 @@ class CampaignConfig:
         gamma0: entry flight-path angle [rad]; None keeps the mission's default.
         save_dataset: also record features, truth density on the LSTM grid, etc.
         mission, vehicle, guidance: config objects, dicts of their fields, or None (defaults).
+        entry_dispersions: entry-state and vehicle dispersions (``campaign.entry``: an
+            ``EntryDispersions``, its ``to_dict`` form, or None: none). Recorded in
+            ``config.json`` only when some field is dispersed, so campaigns without them keep
+            their stored config (and its hash) unchanged.
     """
 
     estimator: str
@@ -139,6 +144,7 @@ class CampaignConfig:
     mission: Any = None
     vehicle: Any = None
     guidance: Any = None
+    entry_dispersions: Any = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.estimator, str) or not self.estimator:
@@ -158,6 +164,10 @@ class CampaignConfig:
             object.__setattr__(self, kind, _build(kind, getattr(self, kind)))
         if self.gamma0 is not None and self.mission is not None:
             object.__setattr__(self, "mission", self.mission.with_gamma0(float(self.gamma0)))
+        entry = EntryDispersions.from_dict(self.entry_dispersions)
+        if entry.active:
+            entry.check(self.mission, self.vehicle)
+        object.__setattr__(self, "entry_dispersions", entry if entry.active else None)
 
     @property
     def spec(self) -> DispersionSpec:
@@ -188,7 +198,8 @@ class CampaignConfig:
             "vehicle": _to_plain(self.vehicle),
             "guidance": _to_plain(self.guidance),
             "rhoguide_version": _version(),
-        }
+        } | ({} if self.entry_dispersions is None
+             else {"entry_dispersions": self.entry_dispersions.to_dict()})
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -234,7 +245,8 @@ class ChunkTask:
         return range(self.start, self.stop)
 
     def params(self) -> list[CaseParams]:
-        return draw_many(self.config.spec, self.config.seed, self.case_indices)
+        return draw_many(self.config.spec, self.config.seed, self.case_indices,
+                         self.config.entry_dispersions)
 
 
 def chunk_tasks(config: CampaignConfig, skip: set[int] | frozenset[int] = frozenset()
@@ -438,6 +450,11 @@ def run_chunk(task: ChunkTask) -> xr.Dataset:
     tables = [truth_table(p, spec, lat, lon) for p in params]
     receive(cfg.estimator, task.estimator_factory)
     estimator = make_estimator(cfg.estimator, **dict(cfg.estimator_options))
+    entry = cfg.entry_dispersions
+    missions = vehicles = None
+    if entry is not None:  # the truth each case flies; guidance keeps the nominal ones
+        missions = [entry.case_mission(cfg.mission, p.entry_offsets) for p in params]
+        vehicles = [entry.case_vehicle(cfg.vehicle, p.entry_offsets) for p in params]
     result = simulate(
         cfg.mission, cfg.vehicle, cfg.guidance,
         truth=tables,
@@ -446,10 +463,43 @@ def run_chunk(task: ChunkTask) -> xr.Dataset:
         noise_seeds=[p.noise_seed for p in params],
         settings=SimulationSettings(),
         record=cfg.save_dataset,
+        entry_states=None if missions is None else np.stack(
+            [m.entry_cartesian() for m in missions]),
+        vehicles=vehicles if entry is not None and entry.vehicle_active else None,
     )
     ds = result_to_dataset(params, result, tables, record=cfg.save_dataset,
                            measured=cfg.noise)
+    if missions is not None and vehicles is not None:
+        ds = ds.assign(entry_dataset(missions, vehicles).variables)
     return _with_attrs(ds, cfg)
+
+
+#: cases.nc variables of the flown entry state and truth vehicle (campaigns with entry
+#: dispersions): (name, attribute of the case's Mission or Vehicle, units, long name)
+ENTRY_VARIABLES: tuple[tuple[str, str, str, str], ...] = (
+    ("entry_flight_path_angle_rad", "entry_flight_path_angle", "rad",
+     "entry flight-path angle flown (dispersed)"),
+    ("entry_speed_mps", "entry_speed", "m s-1", "entry speed flown (dispersed)"),
+    ("entry_heading_rad", "heading", "rad", "entry heading flown, clockwise from north"),
+    ("entry_latitude_rad", "entry_latitude", "rad", "entry latitude flown (dispersed)"),
+    ("entry_longitude_rad", "entry_longitude", "rad", "entry longitude flown (dispersed)"),
+    ("ballistic_coefficient_kg_m2", "ballistic_coefficient", "kg m-2",
+     "truth ballistic coefficient flown (guidance keeps the nominal one)"),
+    ("lift_to_drag", "lift_to_drag", "1", "truth lift-to-drag ratio flown (guidance keeps "
+     "the nominal one)"),
+)
+assert len(ENTRY_VARIABLES) == len(ENTRY_FIELDS)
+
+
+def entry_dataset(missions: Sequence[Any], vehicles: Sequence[Any]) -> xr.Dataset:
+    """The entry state and truth vehicle each case flew (``ENTRY_VARIABLES``), dim
+    ``case``."""
+    ds = xr.Dataset()
+    for name, attr, units, desc in ENTRY_VARIABLES:
+        src = vehicles if attr in ("ballistic_coefficient", "lift_to_drag") else missions
+        ds[name] = ("case", np.array([float(getattr(o, attr)) for o in src]))
+        ds[name].attrs.update(units=units, long_name=desc)
+    return ds
 
 
 def _with_attrs(ds: xr.Dataset, cfg: CampaignConfig) -> xr.Dataset:
