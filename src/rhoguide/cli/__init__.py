@@ -106,6 +106,7 @@ from rhoguide.cli import (  # noqa: E402,F401,I001
     _core,
     _calibrate,
     _campaign,
+    _export,
     _generalize,
     _learning,
     _report,

@@ -10,6 +10,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from rhoguide.atmosphere.base import ONBOARD_GRID, AltitudeGrid
+from rhoguide.errors import ConfigError
 from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
 from rhoguide.estimators.classical import FadingMemoryEstimator
 from rhoguide.estimators.guard import DensityGuard, GuardConfig
@@ -17,6 +18,9 @@ from rhoguide.learning.dataset import TARGET_ALTITUDES_M
 
 #: The shipped pretrained model: the final curriculum model of ``reproduce --preset quick``.
 DEFAULT_CHECKPOINT: Path = Path(__file__).resolve().parents[1] / "data" / "lstm_quick.pt"
+#: The same model exported for NumPy inference (``rhoguide export --model lstm_quick.pt
+#: --format npz``): what ``LSTMEstimator()`` flies by default, so that it never imports torch.
+DEFAULT_EXPORT: Path = DEFAULT_CHECKPOINT.with_suffix(".npz")
 
 _LN10 = float(np.log(10.0))
 
@@ -68,13 +72,16 @@ class LSTMEstimator(Estimator):
     """Density from a trained ``DensityLSTM``, carried forward one step per ``update``.
 
     Args:
-        checkpoint: path of a checkpoint written by ``save_checkpoint`` (default
-            ``DEFAULT_CHECKPOINT``, the shipped quick-preset model).
+        checkpoint: path of a torch checkpoint written by ``save_checkpoint`` (``.pt``) or of
+            its NumPy export (``.npz``, ``rhoguide export``; flown without importing torch).
+            Default: the shipped quick-preset model, as its export ``DEFAULT_EXPORT`` (the
+            checkpoint ``DEFAULT_CHECKPOINT`` when the export is missing or stale).
         path: alias of ``checkpoint`` (what ``rhoguide campaign --model`` passes).
-        model: a ``DensityLSTM`` to use instead of a checkpoint.
-        backend: ``"numpy"`` (default) or ``"torch"``. Measured (benchmarks/bench_lstm.py, 1
-            thread): NumPy float32 equals torch at N >= 100 (2.6-4 us per case per step at
-            hidden 64, 26-30 us at 256) and is 15x faster at N = 1 (46 vs 700 us).
+        model: a ``DensityLSTM`` or ``ModelArrays`` to use instead of a file.
+        backend: ``"numpy"`` (default) or ``"torch"`` (imports torch). Measured
+            (benchmarks/bench_lstm.py, 1 thread): NumPy float32 equals torch at N >= 100
+            (2.6-4 us per case per step at hidden 64, 26-30 us at 256) and is 15x faster at
+            N = 1 (46 vs 700 us).
         dtype: NumPy stepper precision: float32 (default; 2-2.5x faster than float64 and within
             1e-7 in eta of the float32 torch forward for the trained quick model) or float64.
         guard: the runaway guard (``rhoguide.estimators.guard``): ``True`` (default) for the
@@ -97,30 +104,22 @@ class LSTMEstimator(Estimator):
         dtype: Any = np.float32,
         guard: bool | GuardConfig | Mapping[str, Any] = True,
     ) -> None:
+        from rhoguide.learning.export import ModelArrays
         from rhoguide.learning.inference import NumpyLSTMStepper, TorchLSTMStepper
 
         if checkpoint is not None and path is not None:
             raise ValueError("give checkpoint or path, not both")
         checkpoint = checkpoint if checkpoint is not None else path
+        self.checkpoint: Path | None = None
+        self.meta: dict[str, Any] = {}
         if model is None:
-            ckpt = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
-            if not ckpt.exists():
-                hint = (" (the shipped model is missing from this install: reinstall rhoguide, "
-                        "or train one with `rhoguide reproduce --preset quick` and pass its "
-                        "best.pt with --model)"
-                        if checkpoint is None else "")
-                raise FileNotFoundError(f"LSTM checkpoint not found: {ckpt}{hint}")
-            from rhoguide.learning.model import load_checkpoint
-
-            model, self.meta = load_checkpoint(ckpt)
-            self.checkpoint: Path | None = ckpt
-        else:
-            self.meta = {}
-            self.checkpoint = None
-        model.eval()
+            model = self._load(Path(checkpoint) if checkpoint is not None else None)
         if backend == "numpy":
+            if not isinstance(model, ModelArrays):
+                model.eval()
             self.stepper: Any = NumpyLSTMStepper(model, dtype=dtype)
         elif backend == "torch":
+            model = model.to_torch() if isinstance(model, ModelArrays) else model.eval()
             self.stepper = TorchLSTMStepper(model)
         else:
             raise ValueError(f"backend must be 'numpy' or 'torch', got {backend!r}")
@@ -134,6 +133,27 @@ class LSTMEstimator(Estimator):
         self.fallback: FadingMemoryEstimator | None = None
         self.n = 0
         self._od: OnboardDensity | None = None
+
+    def _load(self, given: Path | None) -> Any:
+        """The model behind a file (``.npz``: arrays, no torch; else a torch checkpoint), or
+        the shipped one; sets ``checkpoint`` and ``meta``."""
+        from rhoguide.learning.export import is_npz, load_npz
+
+        ckpt = given if given is not None else _default_model()
+        if not ckpt.exists():
+            hint = (" (the shipped model is missing from this install: reinstall rhoguide, "
+                    "or train one with `rhoguide reproduce --preset quick` and pass its "
+                    "best.pt with --model)" if given is None else "")
+            raise FileNotFoundError(f"LSTM checkpoint not found: {ckpt}{hint}")
+        self.checkpoint = ckpt
+        if is_npz(ckpt):
+            arrays = load_npz(ckpt)
+            self.meta = dict(arrays.meta)
+            return arrays
+        from rhoguide.learning.model import load_checkpoint
+
+        model, self.meta = load_checkpoint(ckpt)
+        return model
 
     def reset(self, n: int, context: EstimatorContext | None = None) -> None:
         self.n = int(n)
@@ -199,6 +219,29 @@ class LSTMEstimator(Estimator):
         q = self.stepper.q68 if level == 0.68 else self.stepper.q95
         e = np.maximum(self.stepper.eta, 0.0)
         return band_log_density(-(e * e) * _LN10, ls, q)
+
+
+def _default_model() -> Path:
+    """``DEFAULT_EXPORT`` when it exists and was exported from the ``DEFAULT_CHECKPOINT`` beside
+    it (its recorded SHA-256), else ``DEFAULT_CHECKPOINT`` (with a warning for a stale export)."""
+    if not DEFAULT_EXPORT.is_file():
+        return DEFAULT_CHECKPOINT
+    if not DEFAULT_CHECKPOINT.is_file():
+        return DEFAULT_EXPORT
+    from rhoguide.learning.export import load_npz, sha256_file
+
+    try:
+        source = load_npz(DEFAULT_EXPORT).meta.get("source", {})
+    except (ConfigError, OSError):
+        source = {}
+    if isinstance(source, dict) and source.get("sha256") == sha256_file(DEFAULT_CHECKPOINT):
+        return DEFAULT_EXPORT
+    import warnings
+
+    warnings.warn(f"{DEFAULT_EXPORT.name} was not exported from the {DEFAULT_CHECKPOINT.name} "
+                  "beside it; flying the checkpoint (re-export: rhoguide export --model "
+                  f"{DEFAULT_CHECKPOINT} --format npz)", stacklevel=3)
+    return DEFAULT_CHECKPOINT
 
 
 def _register() -> None:

@@ -3,19 +3,25 @@
 In the closed loop the LSTM state is carried forward one 1 Hz step per call for every case in
 flight (docs/design.md s.5); re-running the whole sequence at each call is 100-150x dearer.
 ``NumpyLSTMStepper`` is the one the estimator uses (no torch dispatch overhead, which dominates
-at small N); ``TorchLSTMStepper`` is kept for comparison (``benchmarks/bench_lstm.py``).
+at small N); it reads the network as plain arrays (``rhoguide.learning.export.ModelArrays``,
+from a torch model or an exported ``.npz``) and never imports torch. ``TorchLSTMStepper`` is
+kept for comparison (``benchmarks/bench_lstm.py``).
 """
 
 from __future__ import annotations
 
 from functools import partial
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rhoguide.learning.export import ModelArrays, arrays_from_model
 from rhoguide.learning.measured import MeasuredBaseline, log_density_to_eta
-from rhoguide.learning.model import DensityLSTM, model_inputs
+from rhoguide.learning.spec import model_inputs
 from rhoguide.learning.uncertainty import LOG_SIGMA_MAX, LOG_SIGMA_MIN, SpreadExtraState
+
+if TYPE_CHECKING:
+    from rhoguide.learning.model import DensityLSTM
 
 
 def _sigmoid(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -36,36 +42,41 @@ class NumpyLSTMStepper:
     ``LSTMEstimator`` uses. Gates in torch's order (i, f, g, o); b = b_ih + b_hh.
     """
 
-    def __init__(self, model: DensityLSTM, dtype: Any = np.float64) -> None:
+    def __init__(self, model: DensityLSTM | ModelArrays, dtype: Any = np.float64) -> None:
+        arrays = model if isinstance(model, ModelArrays) else arrays_from_model(model)
+        st = arrays.state
+        cfg = arrays.config
         self.dtype = np.dtype(dtype)
         dt = self.dtype
-        self.hidden = model.config.hidden
-        self.n_outputs = model.config.n_outputs
+        self.hidden = cfg.hidden
+        self.n_outputs = cfg.n_outputs
         self._w_ih: list[np.ndarray] = []
         self._w_hh: list[np.ndarray] = []
         self._b: list[np.ndarray] = []
-        for lstm in model.lstms:
-            self._w_ih.append(lstm.weight_ih_l0.detach().cpu().double().numpy().T.astype(dt))
-            self._w_hh.append(lstm.weight_hh_l0.detach().cpu().double().numpy().T.astype(dt))
-            b = (lstm.bias_ih_l0 + lstm.bias_hh_l0).detach().cpu().double().numpy()
-            self._b.append(b.astype(dt))
-        self._w_out = model.head.weight.detach().cpu().double().numpy().T.astype(dt)
-        self._b_out = model.head.bias.detach().cpu().double().numpy().astype(dt)
-        ref = model.reference.cpu().numpy().copy() if model.config.needs_reference else None
-        self._inputs = partial(model_inputs, inputs=model.config.inputs, reference=ref)
-        self.baseline = _make_baseline(model)
-        self._f_mean = model.feature_mean.cpu().numpy().astype(np.float64)
-        self._f_std = model.feature_std.cpu().numpy().astype(np.float64)
-        self._t_mean = model.target_mean.cpu().numpy().astype(np.float64)
-        self._t_std = model.target_std.cpu().numpy().astype(np.float64)
-        head = model.spread_head
-        self.has_spread = head is not None
-        if head is not None:
-            self._w_sig = head.weight.detach().cpu().double().numpy().T
-            self._b_sig = head.bias.detach().cpu().double().numpy()
-            self.q68 = model.spread_q68.cpu().numpy().astype(np.float64)
-            self.q95 = model.spread_q95.cpu().numpy().astype(np.float64)
-            self._extra = SpreadExtraState(model.spread_reference())
+        for i in range(cfg.layers):
+            pre = f"lstms.{i}."
+            self._w_ih.append(_f64(st[pre + "weight_ih_l0"]).T.astype(dt))
+            self._w_hh.append(_f64(st[pre + "weight_hh_l0"]).T.astype(dt))
+            # summed in the stored precision (float32), as torch sums them
+            b = np.asarray(st[pre + "bias_ih_l0"]) + np.asarray(st[pre + "bias_hh_l0"])
+            self._b.append(_f64(b).astype(dt))
+        self._w_out = _f64(st["head.weight"]).T.astype(dt)
+        self._b_out = _f64(st["head.bias"]).astype(dt)
+        ref = arrays.reference
+        self._inputs = partial(model_inputs, inputs=cfg.inputs,
+                               reference=None if ref is None else ref.copy())
+        self.baseline = _make_baseline(arrays)
+        self._f_mean = _f64(st["feature_mean"])
+        self._f_std = _f64(st["feature_std"])
+        self._t_mean = _f64(st["target_mean"])
+        self._t_std = _f64(st["target_std"])
+        self.has_spread = bool(cfg.spread)
+        if self.has_spread:
+            self._w_sig = _f64(st["spread_head.weight"]).T
+            self._b_sig = _f64(st["spread_head.bias"])
+            self.q68 = _f64(st["spread_q68"])
+            self.q95 = _f64(st["spread_q95"])
+            self._extra = SpreadExtraState(ref)
         self.reset(0)
 
     def reset(self, n: int) -> None:
@@ -194,8 +205,14 @@ class TorchLSTMStepper:
         return self.eta
 
 
-def _make_baseline(model: DensityLSTM) -> MeasuredBaseline | None:
+def _f64(a: Any) -> np.ndarray:
+    """A float64 copy of a stored array."""
+    return np.array(a, dtype=np.float64)
+
+
+def _make_baseline(model: DensityLSTM | ModelArrays) -> MeasuredBaseline | None:
     """The streaming baseline of a ``baseline="measured"`` model (None otherwise)."""
     if model.config.baseline == "none":
         return None
-    return MeasuredBaseline(model.reference.cpu().numpy().copy())
+    ref = model.reference if isinstance(model, ModelArrays) else model.reference.cpu().numpy()
+    return MeasuredBaseline(np.array(ref, dtype=np.float64))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -18,56 +18,16 @@ from rhoguide.learning.measured import (
     BASELINES,
     REFERENCE_COUNT,
     baseline_sequence,
-    density_deviation,
     fit_reference,
 )
+from rhoguide.learning.spec import INPUTS, ModelConfig, model_inputs
 from rhoguide.sensors import N_FEATURES
+
+__all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "INPUTS", "DensityLSTM", "ModelConfig",
+           "load_checkpoint", "model_inputs", "normalisation_stats", "save_checkpoint"]
 
 CHECKPOINT_FORMAT = "rhoguide-density-lstm"
 CHECKPOINT_VERSION = 1
-
-
-#: ``ModelConfig.inputs``: "measured" feeds the 10 measurements (the paper); "deviation" also
-#: feeds d = log10(P02 / (K V^2)) - m(h), the measured log density less its training-mean trend
-#: m(h) over altitude (see ``density_deviation``).
-INPUTS: tuple[str, ...] = ("measured", "deviation")
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    n_features: int = N_FEATURES
-    hidden: int = 256
-    layers: int = 2
-    dropout: float = 0.2
-    n_outputs: int = 39
-    inputs: str = "measured"
-    #: "none": the network outputs the profile (the paper); "measured": it outputs a correction
-    #: to the measured-density baseline (``rhoguide.learning.measured``)
-    baseline: str = "none"
-    #: whether the model carries a spread head: the 1-sigma of its ln-density error at each
-    #: target altitude, from the same hidden state (``rhoguide.learning.uncertainty``)
-    spread: bool = False
-
-    @property
-    def n_inputs(self) -> int:
-        return self.n_features + (1 if self.inputs == "deviation" else 0)
-
-    @property
-    def needs_reference(self) -> bool:
-        """Whether the model holds the fitted reference trend m(h) (buffer ``reference``)."""
-        return self.inputs == "deviation" or self.baseline == "measured"
-
-
-def model_inputs(features: np.ndarray, inputs: str, reference: np.ndarray | None) -> np.ndarray:
-    """Raw features (..., 10) -> the network's raw inputs (..., n_inputs), float64."""
-    x = np.asarray(features, dtype=np.float64)
-    if inputs == "measured":
-        return x
-    if inputs == "deviation":
-        if reference is None:
-            raise ValueError("inputs='deviation' needs the fitted reference trend")
-        return np.concatenate([x, density_deviation(x, reference)[..., None]], axis=-1)
-    raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
 
 
 def normalisation_stats(
