@@ -8,7 +8,10 @@ Stages (each skipped on ``--resume`` once finished; each campaign and training r
   3. noisy-model  the final network retrained once on noisy measurements (paper s. V.A)
   4. compare      exponential, fading-memory, lstm, ideal and oracle on the same draws,
                   noiseless and with the noise of Table 4 (paper Tables 7 and 9)
-  5. report       tables (Markdown + CSV), figures 4-11, config, versions, wall times, device
+  5. compare-predictive  (beyond the paper) fading-memory, lstm and oracle with the predictive
+                  lateral channel on the first ``PREDICTIVE_CASES`` of the same draws, beside
+                  their deadband rows on those cases (only when the study flies the deadband)
+  6. report       tables (Markdown + CSV), figures 4-11, config, versions, wall times, device
 """
 
 from __future__ import annotations
@@ -32,6 +35,11 @@ from rhoguide.learning.curriculum import CurriculumConfig, run_curriculum
 from rhoguide.learning.train import TrainConfig
 
 ESTIMATORS = ("exponential", "fading-memory", "ekf", "lstm", "ideal", "oracle")
+#: The compare-predictive stage: estimators flown with the predictive lateral channel, and at
+#: most this many of the comparison's cases (the first ones: the same draws), which keeps the
+#: quick preset cheap (3 x 1000 flights beside the comparisons' 12 x 2000).
+PREDICTIVE_ESTIMATORS = ("fading-memory", "lstm", "oracle")
+PREDICTIVE_CASES = 1000
 
 
 @dataclass(frozen=True)
@@ -237,6 +245,9 @@ def reproduce(
 
     stage("compare", comparison(False))
     stage("compare-noisy", comparison(True))
+    if preset.lateral == "deadband":
+        stage("compare-predictive", lambda: _predictive_comparison(
+            out, preset, final_model, workers, backend, scheduler, progress, log))
 
     def do_bands() -> None:
         calibrate_bands_stage(final_model, out / "bands", preset, list(sources),
@@ -330,6 +341,53 @@ def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
     return path
 
 
+def _predictive_comparison(out: Path, preset: StudyPreset, model: Path, workers: int | None,
+                           backend: str, scheduler: str | None, progress: bool,
+                           log: Callable[[str], None]) -> None:
+    """The compare-predictive stage: ``PREDICTIVE_ESTIMATORS`` with the predictive lateral
+    channel (its defaults) on the first ``PREDICTIVE_CASES`` comparison cases, noiseless,
+    into ``OUT/compare-predictive/EST``; each campaign resumes inside."""
+    for est in PREDICTIVE_ESTIMATORS:
+        d = out / "compare-predictive" / est
+        if (d / "cases.nc").exists():
+            continue
+        opts: dict[str, Any] = {"checkpoint": str(model)} if est == "lstm" else {}
+        cc = CampaignConfig(estimator=est, cases=min(preset.compare_cases, PREDICTIVE_CASES),
+                            seed=preset.compare_seed, chunk_size=preset.chunk_size,
+                            estimator_options=opts, guidance={"lateral": "predictive"})
+        log(f"reproduce: noiseless campaign {est}, predictive lateral channel")
+        run_campaign(cc, d, workers=workers, backend=backend, scheduler=scheduler,
+                     resume=(d / "config.json").exists(), progress=progress)
+
+
+def _predictive_section(out: Path, preset: StudyPreset) -> tuple[Any, dict[str, Any]] | None:
+    """Report section and summaries (also ``table_predictive.csv``) of the compare-predictive
+    stage, None when it did not run: each estimator's deadband row on the cases flown
+    predictive, then its predictive row (``evaluation.tables.paired_lateral_results``)."""
+    from rhoguide.evaluation import tables as tb
+    from rhoguide.evaluation.report import ReportSection
+    from rhoguide.evaluation.stats import summarize
+
+    runs: dict[str, dict[str, xr.Dataset]] = {"compare": {}, "compare-predictive": {}}
+    for sub, found in runs.items():
+        for est in PREDICTIVE_ESTIMATORS:
+            if not (out / sub / est / "cases.nc").exists():
+                return None
+            with xr.open_dataset(out / sub / est / "cases.nc", engine="h5netcdf") as f:
+                found[est] = f.load()
+    results = tb.paired_lateral_results(runs["compare"], runs["compare-predictive"])
+    summaries = {k: summarize(v) for k, v in results.items()}
+    tb.write_table_csv(summaries, out / "table_predictive.csv")
+    n = runs["compare-predictive"][PREDICTIVE_ESTIMATORS[0]].sizes["case"]
+    return ReportSection(
+        "Predictive lateral channel (beyond the paper)",
+        f"The first {n} noiseless comparison cases (seed {preset.compare_seed}) flown again "
+        "with `--lateral predictive` (docs/guidance.md), each beside its deadband row on the "
+        "same cases. The paper's tables above fly the paper's deadband.",
+        table_md=tb.comparison_table(summaries) + "\n" + tb.lateral_table(results)), {
+            k: v.to_dict() for k, v in summaries.items()}
+
+
 def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
                        ) -> dict[str, dict[str, dict[str, Any]]]:
     """Tables, figures and report.md from the stored results of a reproduction."""
@@ -419,6 +477,10 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
             f"{preset.compare_seed}). Statistics of the terminal range-to-go magnitude.",
             table_md=comparison_table(summaries, ptab) + "\n" + edl_table(summaries),
             figures=[fs, fh]))
+    predictive = _predictive_section(out, preset)
+    if predictive is not None:
+        sections.append(predictive[0])
+        tables["predictive"] = predictive[1]
     gen = out / "generalize" / "generalize.json"
     if gen.exists():
         from rhoguide.generalize import load_generalize, markdown_table

@@ -22,7 +22,12 @@ def compare(
 ) -> None:
     """Comparison table (paper Tables 7/9 side by side), miss scatter (Fig. 8), signed
     range-to-go histograms (Fig. 9) and the flown truth density profiles (Fig. 4), with all
-    given campaigns on the same figures."""
+    given campaigns on the same figures.
+
+    A campaign flown with the predictive lateral channel is the row "NAME, predictive"
+    (placed after the estimator's deadband row; the paper's columns stay blank, the paper
+    flew the deadband), and a second table splits every row's miss into downrange and
+    crossrange with the mean bank reversals."""
     import json
 
     import numpy as np
@@ -30,7 +35,15 @@ def compare(
 
     from rhoguide.evaluation import figures, paper
     from rhoguide.evaluation.stats import summarize
-    from rhoguide.evaluation.tables import comparison_table, edl_table, write_table_csv
+    from rhoguide.evaluation.tables import (
+        comparison_table,
+        edl_table,
+        group_by_estimator,
+        lateral_key,
+        lateral_mode,
+        lateral_table,
+        write_table_csv,
+    )
 
     results: dict[str, xr.Dataset] = {}
     for d in campaigns:
@@ -45,16 +58,18 @@ def compare(
                               f"({type(exc).__name__}: {str(exc)[:160]})") from None
         if "miss_m" not in ds:
             raise ConfigError(f"{f} holds no miss_m: not a campaign's per-case results")
-        name = str(ds.attrs.get("estimator") or json.loads(
-            (d / "config.json").read_text()).get("estimator", d.name))
+        name = lateral_key(str(ds.attrs.get("estimator") or json.loads(
+            (d / "config.json").read_text()).get("estimator", d.name)), lateral_mode(ds))
         key, k = name, 2
         while key in results:
             key, k = f"{name} ({k})", k + 1
         results[key] = ds
+    results = {k: results[k] for k in group_by_estimator(list(results))}
     out.mkdir(parents=True, exist_ok=True)
     summaries = {k: summarize(v) for k, v in results.items()}
     ptab = paper.TABLE9_NOISY if noisy else paper.TABLE7_NOISELESS
-    table = comparison_table(summaries, ptab) + "\n" + edl_table(summaries)
+    table = (comparison_table(summaries, ptab) + "\n" + edl_table(summaries) + "\n"
+             + lateral_table(results))
     (out / "table.md").write_text(table + "\n")
     write_table_csv(summaries, out / "table.csv", paper=ptab)
     paths = [figures.plot_miss_scatter(results, out / "miss_scatter.png"),

@@ -9,8 +9,11 @@ from collections.abc import Mapping, Sequence
 from os import PathLike
 from pathlib import Path
 
+import numpy as np
+import xarray as xr
+
 from rhoguide.evaluation.paper import PaperStats, method_label
-from rhoguide.evaluation.stats import Summary
+from rhoguide.evaluation.stats import Summary, landed_mask, summarize
 
 #: A paper row: a :class:`PaperStats` or ``(mean, sigma, p01, p99)`` in km.
 PaperRow = PaperStats | Sequence[float]
@@ -66,7 +69,7 @@ def comparison_table(
     ]
     for name, s in summaries.items():
         cells = [
-            method_label(name),
+            row_label(name),
             _km(s.mean_km),
             _km(s.std_km),
             _km(s.p01_km),
@@ -111,7 +114,7 @@ def edl_table(summaries: Mapping[str, Summary]) -> str:
         return "n/a" if x is None or not math.isfinite(x) else f"{x:.2f}"
 
     for name, s in summaries.items():
-        cells = [method_label(name)]
+        cells = [row_label(name)]
         for key in _EDL_COLUMNS:
             st = s.edl.get(key)
             if st is None:
@@ -157,7 +160,7 @@ def write_table_csv(
         for name, s in summaries.items():
             row = [
                 name,
-                method_label(name),
+                row_label(name),
                 num(s.mean_km),
                 num(s.std_km),
                 num(s.p01_km),
@@ -173,3 +176,111 @@ def write_table_csv(
                 row += [num(v) for v in _paper_values(prow)] if prow is not None else [""] * 4
             writer.writerow(row)
     return path
+
+
+#: Suffix of a row key flown with the predictive lateral channel (``lateral_key``): such a
+#: row is beyond the paper, so it never matches a paper row.
+PREDICTIVE_SUFFIX = ", predictive"
+
+
+def lateral_mode(ds: xr.Dataset) -> str:
+    """The guidance lateral channel a campaign flew, from its stored config (the ``config``
+    attribute of ``cases.nc``): ``"deadband"`` (also for campaigns stored before the
+    predictive channel existed) or ``"predictive"``."""
+    raw = ds.attrs.get("config")
+    if not raw:
+        return "deadband"
+    try:
+        cfg = json.loads(raw)
+    except (TypeError, ValueError):
+        return "deadband"
+    guidance = cfg.get("guidance") if isinstance(cfg, dict) else None
+    mode = guidance.get("lateral") if isinstance(guidance, dict) else None
+    return str(mode) if mode else "deadband"
+
+
+def lateral_key(name: str, mode: str) -> str:
+    """Row key of an estimator flown with lateral channel ``mode``: the estimator's name for
+    the paper's deadband (so the paper's row matches), ``"NAME, predictive"`` otherwise."""
+    return name if mode == "deadband" else f"{name}, {mode}"
+
+
+def row_label(key: str) -> str:
+    """Table label of a row key: the paper's method name, with the lateral channel appended
+    for a predictive row (``"LSTM, predictive lateral"``)."""
+    for mode in ("predictive",):
+        suffix = f", {mode}"
+        if key.endswith(suffix):
+            return f"{method_label(key[: -len(suffix)])}, {mode} lateral"
+    return method_label(key)
+
+
+def group_by_estimator(keys: Sequence[str]) -> list[str]:
+    """``keys`` reordered so that each predictive row follows the deadband row of its
+    estimator (first appearance order otherwise kept)."""
+    def base(k: str) -> str:
+        return k[: -len(PREDICTIVE_SUFFIX)] if k.endswith(PREDICTIVE_SUFFIX) else k
+
+    order: list[str] = []
+    for k in keys:
+        if base(k) not in order:
+            order.append(base(k))
+    return sorted(keys, key=lambda k: (order.index(base(k)), k.endswith(PREDICTIVE_SUFFIX)))
+
+
+def lateral_table(results: Mapping[str, xr.Dataset]) -> str:
+    """Markdown table that splits the miss into its downrange and crossrange parts, one row
+    per campaign: mean and 99th percentile of the miss over all cases (as
+    :func:`comparison_table`), landed/cases, the mean signed and mean absolute downrange
+    (``range_to_go_m``, + undershoot) and crossrange (``crossrange_m``, + right of the
+    target's line) over landed cases, mean bank reversals, and mean / max peak load (g).
+    This is the table that shows what the lateral channel changes (docs/guidance.md)."""
+    header = ["Method", "lateral", "Mean (km)", "99th pct (km)", "landed / cases",
+              "downrange bias / abs (km)", "crossrange bias / abs (km)", "reversals",
+              "peak load mean / max (g)"]
+    lines = ["| " + " | ".join(header) + " |",
+             "|" + "|".join([":---", ":---"] + [" ---: "] * (len(header) - 2)) + "|"]
+
+    def pair(ds: xr.Dataset, var: str, mask: np.ndarray, scale: float = 1e-3) -> str:
+        if var not in ds or not mask.any():
+            return "n/a"
+        v = np.asarray(ds[var].values, dtype=float)[mask] * scale
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return "n/a"
+        return f"{np.mean(v):+.3f} / {np.mean(np.abs(v)):.3f}"
+
+    for key, ds in results.items():
+        s = summarize(ds)
+        mask = landed_mask(ds)
+        rev = (f"{float(np.mean(ds['reversals'].values)):.2f}" if "reversals" in ds
+               else "n/a")
+        if "peak_load_g" in ds:
+            load = np.asarray(ds["peak_load_g"].values, dtype=float)
+            load = load[np.isfinite(load)]
+            load_cell = f"{load.mean():.2f} / {load.max():.2f}" if load.size else "n/a"
+        else:
+            load_cell = "n/a"
+        base = key[: -len(PREDICTIVE_SUFFIX)] if key.endswith(PREDICTIVE_SUFFIX) else key
+        cells = [method_label(base), lateral_mode(ds), _km(s.mean_km), _km(s.p99_km),
+                 f"{s.completed} / {s.cases}", pair(ds, "range_to_go_m", mask),
+                 pair(ds, "crossrange_m", mask), rev, load_cell]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def paired_lateral_results(deadband: Mapping[str, xr.Dataset],
+                           predictive: Mapping[str, xr.Dataset]) -> dict[str, xr.Dataset]:
+    """Rows for a lateral-channel comparison on the same cases: for each estimator of
+    ``predictive`` (name -> campaign flown predictive), its ``deadband`` campaign restricted
+    to the case indices flown predictive (key: the name), then the predictive one (key
+    ``"NAME, predictive"``). An estimator without a deadband campaign is left out."""
+    rows: dict[str, xr.Dataset] = {}
+    for name, p in predictive.items():
+        d = deadband.get(name)
+        if d is None:
+            continue
+        keep = np.isin(np.asarray(d["case_index"].values), np.asarray(p["case_index"].values))
+        rows[name] = d.isel(case=np.flatnonzero(keep))
+        rows[lateral_key(name, "predictive")] = p
+    return rows
