@@ -12,7 +12,7 @@ LAYERS: dict[str, int] = {
     "constants": 0, "errors": 0, "_io": 0, "frames": 0, "vehicle": 0, "mission": 0,
     "atmosphere": 1, "dynamics": 2, "sensors": 3, "estimators": 4, "guidance": 5,
     "simulation": 6, "campaign": 7, "learning": 8, "evaluation": 9, "_plotting": 9,
-    "reproduce": 10, "generalize": 10, "api": 11, "cli": 12, "__init__": 12,
+    "reproduce": 10, "generalize": 10, "missionfile": 10, "api": 11, "cli": 12, "__init__": 12,
     "_environment": 0,
 }
 

@@ -18,10 +18,12 @@ if TYPE_CHECKING:
     import xarray as xr
     from matplotlib.figure import Figure
 
+    from rhoguide.campaign.entry import EntryDispersions
     from rhoguide.campaign.runner import CampaignConfig
     from rhoguide.evaluation.stats import DeployBox, Summary
     from rhoguide.guidance.fnpeg import GuidanceConfig
     from rhoguide.mission import Mission
+    from rhoguide.missionfile import MissionConfig
     from rhoguide.vehicle import Vehicle
 
 #: Keys of :meth:`CampaignResult.summary` that describe where and how long, not what: they
@@ -109,7 +111,7 @@ def load_campaign(path: str | os.PathLike[str]) -> CampaignResult:
 def campaign(
     estimator: Any = "oracle",
     cases: int = 20,
-    dispersions: str = "paper",
+    dispersions: str | None = None,
     seed: int = 0,
     out: str | os.PathLike[str] | None = None,
     workers: int | None = 1,
@@ -118,7 +120,7 @@ def campaign(
     model: str | os.PathLike[str] | None = None,
     *,
     gamma0_deg: float | str | None = None,
-    lateral: str = "deadband",
+    lateral: str | None = None,
     chunk_size: int = 50,
     save_dataset: bool = False,
     resume: bool = False,
@@ -130,6 +132,8 @@ def campaign(
     guidance: GuidanceConfig | None = None,
     estimator_options: Mapping[str, Any] | None = None,
     log: Callable[[str], None] | None = None,
+    config: MissionConfig | str | os.PathLike[str] | None = None,
+    entry_dispersions: EntryDispersions | Mapping[str, Any] | None = None,
 ) -> CampaignResult:
     """Run (or ``resume``) a Monte Carlo campaign and return its :class:`CampaignResult`.
 
@@ -139,7 +143,7 @@ def campaign(
             ``if __name__ == "__main__":`` guard needed), or a ``FILE.py:ATTR`` spec.
         cases: number of cases (>= 1); case i draws its dispersions from ``(seed, i)``.
         dispersions: ``paper``, ``nominal``, ``gram:PATH``, ``uniform:...`` (see
-            ``rhoguide.campaign.dispersions``).
+            ``rhoguide.campaign.dispersions``); None: the config's, else ``paper``.
         out: campaign directory (shards, ``cases.nc``, ``summary.json``, ``config.json``,
             ``environment.json``); None: a temporary directory, removed afterwards (the
             result is kept in memory; ``CampaignResult.out_dir`` is None).
@@ -149,13 +153,20 @@ def campaign(
         model: LSTM checkpoint (estimator ``lstm`` only).
         gamma0_deg: entry flight-path angle [deg], ``"auto"`` (trim on the preset's nominal
             atmosphere) or None (the mission's).
-        lateral: guidance lateral channel (``deadband`` | ``predictive``).
+        lateral: guidance lateral channel (``deadband`` | ``predictive``); None: the
+            guidance's (the config's, else ``deadband``).
         chunk_size, save_dataset, resume, progress: see ``rhoguide campaign --help``.
         deploy_box: an end-condition box counted in the summary (``"mach=1.1..2.2,
             q_pa=250..850"`` or a ``DeployBox``); it does not change the results.
         mission, vehicle, guidance: defaults: the paper's.
         estimator_options: keyword options for the estimator (JSON-able; stored in config).
         log: receives progress messages (the trim); default: none.
+        config: a mission file (path) or a ``missionfile.MissionConfig``: its mission,
+            vehicle, guidance, dispersions, entry dispersions (and ``"auto"`` entry angle)
+            are used where the arguments are not given; given arguments override it. Its
+            resolved form is written as ``config.toml`` beside the results.
+        entry_dispersions: entry-state and vehicle dispersions (``campaign.entry``),
+            overriding the config's.
 
     Raises ConfigError on bad input; ``campaign.ChunkFailed`` / ``CampaignInterrupted`` as
     ``run_campaign``.
@@ -163,13 +174,25 @@ def campaign(
     from dataclasses import replace
 
     from rhoguide.campaign import CampaignConfig, parse_dispersions, run_campaign
+    from rhoguide.campaign.entry import EntryDispersions
     from rhoguide.campaign.executors import BACKENDS, validate_scheduler_address
     from rhoguide.constants import DEG
     from rhoguide.errors import check_range
     from rhoguide.evaluation.stats import DeployBox
     from rhoguide.evaluation.stats import summarize as _summarize
-    from rhoguide.guidance.fnpeg import LATERAL_MODES, GuidanceConfig
+    from rhoguide.guidance.fnpeg import LATERAL_MODES
+    from rhoguide.missionfile import MissionConfig, resolve_config
 
+    file = resolve_config(config)
+    mission = mission if mission is not None else file.mission
+    vehicle = vehicle if vehicle is not None else file.vehicle
+    guidance = guidance if guidance is not None else file.guidance
+    dispersions = dispersions if dispersions is not None else file.dispersions
+    entry = EntryDispersions.from_dict(entry_dispersions if entry_dispersions is not None
+                                       else file.entry_dispersions)
+    if gamma0_deg is None and file.gamma0_auto:
+        gamma0_deg = "auto"
+    lateral = lateral if lateral is not None else guidance.lateral
     name = estimator_name(estimator, model)
     for key, value, low in (("cases", cases, 1), ("chunk_size", chunk_size, 1),
                             ("seed", seed, 0)):
@@ -189,7 +212,7 @@ def campaign(
         validate_scheduler_address(scheduler)
     if lateral not in LATERAL_MODES:
         raise ConfigError(f"lateral = {lateral!r}: allowed {', '.join(LATERAL_MODES)}")
-    guidance = replace(guidance if guidance is not None else GuidanceConfig(), lateral=lateral)
+    guidance = replace(guidance, lateral=lateral)
     options = dict(estimator_options or {})
     if model is not None:
         options["path"] = str(model)
@@ -216,7 +239,10 @@ def campaign(
         estimator=name, cases=cases, estimator_options=options, dispersions=spec.name,
         seed=seed, chunk_size=chunk_size, noise=bool(noise), gamma0=gamma0,
         save_dataset=bool(save_dataset), mission=mission, vehicle=vehicle, guidance=guidance,
+        entry_dispersions=entry,
     )
+    resolved = MissionConfig(config.mission, vehicle, guidance, file.atmosphere, spec.name,
+                             entry)
     described = {"gamma0_deg": config.entry_flight_path_angle / DEG, "gamma0_source": source,
                  "dispersions": spec.name, "seed": seed, "noise": bool(noise),
                  "lateral": guidance.lateral}
@@ -236,6 +262,7 @@ def campaign(
         res = run_campaign(config, out_dir, workers=workers, backend=backend,  # type: ignore[arg-type]
                            scheduler=scheduler, resume=resume, progress=progress,
                            summarize=summarize, summary_extra=described)
+        resolved.write(out_dir / "config.toml")
         return CampaignResult(config, res.dataset, dict(res.summary),
                               None if tmp is not None else res.out_dir)
     finally:

@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from rhoguide.evaluation.stats import DeployBox
     from rhoguide.guidance.fnpeg import GuidanceConfig
     from rhoguide.mission import Mission
+    from rhoguide.missionfile import MissionConfig
     from rhoguide.simulation import SimulationResult
     from rhoguide.vehicle import Vehicle
 
@@ -137,6 +138,18 @@ class Flight:
                 "guidance": asdict(self.guidance), "truth": self.described,
                 "estimator": self.estimator, "noise": self.noise}
 
+    def mission_config(self) -> MissionConfig:
+        """What was flown as a mission file's content (``config.toml`` beside a saved
+        flight; its ``[atmosphere] flight`` is the atmosphere's name where it has one)."""
+        from rhoguide.missionfile import MissionConfig
+
+        d = self.described
+        flight = (f"gram:{d['path']}" if d.get("atmosphere") == "gram" else
+                  str(d.get("atmosphere")) if d.get("atmosphere") in ("exponential", "mars")
+                  else "mars")
+        return MissionConfig(self.mission, self.vehicle, self.guidance,
+                             atmosphere=flight)
+
     def plot(self, path: str | os.PathLike[str] | None = None) -> Figure:
         """The flight on one Figure (``evaluation.figures.flight_figure``); written as PNG
         to ``path`` when given."""
@@ -162,6 +175,7 @@ class Flight:
         os.chmod(tmp, file_mode())
         tmp.replace(out_dir / "trajectory.nc")
         write_json_atomic(out_dir / "config.json", self.config())
+        self.mission_config().write(out_dir / "config.toml")
         write_json_atomic(out_dir / "summary.json", self.summary())
         write_environment(out_dir / ENVIRONMENT_FILE)
         return plot_flight(self.trajectory, out_dir)
@@ -169,7 +183,7 @@ class Flight:
 
 def fly(
     estimator: Any = "oracle",
-    atmosphere: Any = "mars",
+    atmosphere: Any = None,
     seed: int | None = None,
     case: int = 0,
     gamma0_deg: float | str | None = None,
@@ -182,6 +196,7 @@ def fly(
     lateral: str | None = None,
     deploy_box: str | DeployBox | None = None,
     estimator_options: dict[str, Any] | None = None,
+    config: MissionConfig | str | os.PathLike[str] | None = None,
 ) -> Flight:
     """Fly one guided entry and return its :class:`Flight`.
 
@@ -191,7 +206,8 @@ def fly(
             ``MODULE:ATTR`` / ``FILE.py:ATTR`` spec), an Estimator instance or subclass.
         atmosphere: ``"exponential"``, ``"mars"`` (nominal, or with ``seed`` case ``case`` of
             the paper's dispersions), ``"gram:PATH"`` (profile ``seed``, else ``case``), or an
-            Atmosphere / AtmosphereTable.
+            Atmosphere / AtmosphereTable. None: the config's ``[atmosphere] flight``, else
+            ``"mars"``.
         seed, case: which dispersed atmosphere (and noise stream) to fly.
         gamma0_deg: entry flight-path angle [deg], ``"auto"`` (trim against the truth with
             perfect density knowledge), or None (the mission's).
@@ -205,6 +221,9 @@ def fly(
         deploy_box: an end-condition box (``"mach=1.1..2.2,q_pa=250..850"`` or a
             ``DeployBox``) that :attr:`Flight.reached_end_condition` also checks.
         estimator_options: keyword options for the estimator's factory.
+        config: a mission file (path) or a ``missionfile.MissionConfig``: its mission,
+            vehicle, guidance and flight atmosphere (and ``"auto"`` entry angle) are used
+            where the arguments above are not given; given arguments override it.
 
     Same inputs, same numbers as ``rhoguide fly`` (``Flight.summary()`` is its JSON).
     """
@@ -217,11 +236,21 @@ def fly(
     from rhoguide.evaluation.stats import DeployBox
     from rhoguide.guidance.fnpeg import LATERAL_MODES, GuidanceConfig
     from rhoguide.mission import Mission
+    from rhoguide.missionfile import resolve_config
     from rhoguide.sensors import NoiseModel
     from rhoguide.simulation import simulate
     from rhoguide.vehicle import Vehicle
 
     name = estimator_name(estimator, model)
+    file = resolve_config(config) if config is not None else None
+    if file is not None:
+        mission = mission if mission is not None else file.mission
+        vehicle = vehicle if vehicle is not None else file.vehicle
+        guidance = guidance if guidance is not None else file.guidance
+        atmosphere = atmosphere if atmosphere is not None else file.atmosphere
+        if gamma0_deg is None and file.gamma0_auto:
+            gamma0_deg = "auto"
+    atmosphere = atmosphere if atmosphere is not None else "mars"
     mission = mission if mission is not None else Mission()
     vehicle = vehicle if vehicle is not None else Vehicle()
     guidance = guidance if guidance is not None else GuidanceConfig()

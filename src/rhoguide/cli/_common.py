@@ -90,3 +90,37 @@ def guidance_for(lateral: str, **changes: Any):
     from rhoguide.guidance.fnpeg import GuidanceConfig
 
     return replace(GuidanceConfig(), lateral=parse_lateral(lateral), **changes)
+
+
+#: Help text of ``--config`` (every command that takes a mission file).
+CONFIG_HELP = ("mission file (TOML; start from `rhoguide config`): mission, vehicle, guidance, "
+               "atmosphere, dispersions. Options given on the command line override its values")
+
+
+def load_mission_file(path: Any):  # noqa: ANN201 - rhoguide.missionfile.MissionConfig | None
+    """``--config FILE``: the validated mission file, or None without the option."""
+    if path is None:
+        return None
+    from rhoguide.missionfile import load_config
+
+    return load_config(path)
+
+
+def differs_from_defaults(file: Any, allowed: tuple[str, ...] = ("lateral",)) -> list[str]:
+    """The keys of a mission file that differ from the paper's defaults, as ``[section] key``,
+    beyond the guidance fields in ``allowed`` (for commands that fly the paper's mission
+    only)."""
+    import tomllib
+
+    from rhoguide.missionfile import MissionConfig
+
+    new = tomllib.loads(file.to_toml())
+    ref = tomllib.loads(MissionConfig().to_toml())
+    out = []
+    for section, values in new.items():
+        for key, value in values.items():
+            if section == "guidance" and key in allowed:
+                continue
+            if ref.get(section, {}).get(key) != value:
+                out.append(f"[{section}] {key}")
+    return out

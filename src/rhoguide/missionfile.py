@@ -1,0 +1,474 @@
+"""Mission files: the mission, vehicle, guidance, truth atmosphere and dispersions in one TOML
+file (read with the standard library's ``tomllib``), in user units with the unit in the key.
+
+Sections and keys (``rhoguide config`` prints the defaults, the paper's mission, as a commented
+file): ``[mission]`` (entry state and target), ``[vehicle]``, ``[guidance]`` (every
+``GuidanceConfig`` field: angles ``_deg``, distances ``_km``/``_m``), ``[atmosphere]``
+(``flight``: what ``fly`` flies, ``dispersions``: what ``campaign`` draws and ``trim`` trims
+on) and ``[dispersions]`` (entry-state and vehicle offsets: ``campaign.entry``). An unknown
+section or key is an error naming the allowed ones; a bad value is an error naming the file,
+the key, the value, the allowed range and its unit.
+
+Every default comes from the dataclasses (``Mission``, ``Vehicle``, ``GuidanceConfig``): this
+module holds the names and units of the keys, never a second copy of the numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rhoguide.campaign.entry import ENTRY_FIELDS, Distribution, EntryDispersions
+from rhoguide.constants import DEG, KM
+from rhoguide.errors import ConfigError
+from rhoguide.guidance.fnpeg import GuidanceConfig
+from rhoguide.mission import Mission
+from rhoguide.vehicle import Vehicle
+
+__all__ = ["MissionConfig", "default_toml", "load_config", "parse_config", "resolve_config",
+           "write_gamma0"]
+
+#: user unit suffix -> (factor to SI, unit as printed)
+_UNITS: dict[str, tuple[float, str]] = {"deg": (DEG, "deg"), "km": (KM, "km"), "m": (1.0, "m"),
+                                        "mps": (1.0, "m/s"), "mps2": (1.0, "m/s^2"),
+                                        "kg": (1.0, "kg"), "kg_m2": (1.0, "kg/m^2"),
+                                        "": (1.0, "")}
+#: [mission]: key stem -> (Mission field, unit suffix, comment)
+_MISSION: dict[str, tuple[str, str, str]] = {
+    "entry_altitude": ("entry_altitude", "km", "entry interface altitude above the sphere"),
+    "entry_latitude": ("entry_latitude", "deg", "entry latitude, + north"),
+    "entry_longitude": ("entry_longitude", "deg", "entry longitude, + east"),
+    "entry_speed": ("entry_speed", "mps", "Mars-relative entry speed"),
+    "entry_flight_path_angle": ("entry_flight_path_angle", "deg",
+                                "entry flight-path angle (< 0: descending), or \"auto\": trim "
+                                "at run time (rhoguide trim --config FILE writes it here)"),
+    "entry_heading": ("entry_heading", "deg", "entry heading clockwise from north, or "
+                      "\"auto\": the great-circle azimuth to the target"),
+    "target_latitude": ("target_latitude", "deg", "target latitude"),
+    "target_longitude": ("target_longitude", "deg", "target longitude"),
+    "target_altitude": ("target_altitude", "km", "altitude of the end condition"),
+    "target_speed": ("target_speed", "mps", "speed of the end condition"),
+}
+_VEHICLE: dict[str, tuple[str, str, str]] = {
+    "mass": ("mass", "kg", "entry mass (does not enter the dynamics: beta does)"),
+    "ballistic_coefficient": ("ballistic_coefficient", "kg_m2", "m / (C_D A_ref)"),
+    "lift_to_drag": ("lift_to_drag", "", "trim lift-to-drag ratio"),
+    "nose_radius": ("nose_radius", "m", "nose radius of the Sutton-Graves heat rate"),
+}
+#: GuidanceConfig fields with a unit (the others are dimensionless, flags or names)
+_GUIDANCE_UNITS: dict[str, str] = {
+    "sigma_final": "deg", "fd_step": "deg", "deadband_initial": "deg", "deadband_final": "deg",
+    "reversal_cutoff": "km", "activation_load": "mps2", "initial_bank": "deg",
+    "ceiling": "km", "lateral_margin": "km", "predictive_reversal_cutoff": "km",
+    "predictive_sigma_final": "deg"}
+_ATMOSPHERE = {"flight": "truth atmosphere of `fly`: exponential | mars (nominal) | gram:PATH",
+               "dispersions": "truth dispersions of `campaign` (and the nominal atmosphere "
+                              "that `trim` trims on): paper | nominal | gram:PATH | "
+                              "uniform:... | mix:A|B"}
+#: [dispersions]: key -> (EntryDispersions field, unit suffix)
+_DISPERSIONS: dict[str, tuple[str, str]] = {
+    "flight_path_angle_deg": ("flight_path_angle", "deg"), "speed_mps": ("speed", "mps"),
+    "heading_deg": ("heading", "deg"), "latitude_deg": ("latitude", "deg"),
+    "longitude_deg": ("longitude", "deg"),
+    "ballistic_coefficient_kg_m2": ("ballistic_coefficient", "kg_m2"),
+    "lift_to_drag": ("lift_to_drag", "")}
+assert sorted(f for f, _ in _DISPERSIONS.values()) == sorted(ENTRY_FIELDS)
+_SECTIONS = ("mission", "vehicle", "guidance", "atmosphere", "dispersions")
+
+
+def _key(stem: str, unit: str) -> str:
+    return f"{stem}_{unit}" if unit else stem
+
+
+def _guidance_keys() -> dict[str, tuple[str, str]]:
+    """[guidance]: key -> (GuidanceConfig field, unit suffix), from the dataclass's fields."""
+    return {_key(f.name, _GUIDANCE_UNITS.get(f.name, "")): (f.name,
+                                                          _GUIDANCE_UNITS.get(f.name, ""))
+            for f in dataclasses.fields(GuidanceConfig)}
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """What a mission file holds, resolved to objects (SI inside).
+
+    Attributes:
+        mission, vehicle, guidance: the nominal mission, vehicle and guidance settings.
+        atmosphere: the truth atmosphere of a single flight (``fly --atmosphere``).
+        dispersions: the truth atmosphere dispersions of a campaign (``--dispersions``).
+        entry_dispersions: entry-state and vehicle dispersions (``campaign.entry``).
+        gamma0_auto: the file asks for the entry flight-path angle to be trimmed at run time.
+        source: the file it was read from, if any.
+    """
+
+    mission: Mission = field(default_factory=Mission)
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    atmosphere: str = "mars"
+    dispersions: str = "paper"
+    entry_dispersions: EntryDispersions = field(default_factory=EntryDispersions)
+    gamma0_auto: bool = False
+    source: Path | None = None
+
+    def to_toml(self) -> str:
+        """The resolved configuration as a mission file (what is saved beside results)."""
+        return _render(self, comments=False)
+
+    def write(self, path: str | os.PathLike[str]) -> Path:
+        """Write :meth:`to_toml` to ``path`` atomically (umask-following mode)."""
+        from rhoguide._io import file_mode
+
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(f".{p.name}.tmp")
+        tmp.write_text(self.to_toml())
+        os.chmod(tmp, file_mode())
+        tmp.replace(p)
+        return p
+
+
+def default_toml() -> str:
+    """The paper's mission as a commented mission file (``rhoguide config``)."""
+    return _render(MissionConfig(), comments=True)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, float):
+        return repr(round(v, 12))
+    if isinstance(v, Mapping):
+        return "{ " + ", ".join(f"{k} = {_fmt(x)}" for k, x in v.items()) + " }"
+    return str(v)
+
+
+def _render(cfg: MissionConfig, comments: bool) -> str:
+    lines = ["# rhoguide mission file: user units, the unit in each key's name."
+             if comments else f"# rhoguide mission file (resolved){_source_note(cfg)}"]
+    if comments:
+        lines += ["# Any key left out keeps its default; an unknown key is an error.",
+                  "# `rhoguide fly|campaign|trim|curriculum|reproduce --config FILE` read it;",
+                  "# options given on the command line override the file."]
+
+    def emit(key: str, value: Any, note: str, unit: str) -> None:
+        u = _UNITS[unit][1]
+        if comments:
+            lines.append(f"# {note}" + (f" [{u}]" if u else ""))
+        lines.append(f"{key} = {_fmt(value)}")
+
+    lines += ["", "[mission]"]
+    for stem, (name, unit, note) in _MISSION.items():
+        raw = getattr(cfg.mission, name)
+        if name == "entry_flight_path_angle" and cfg.gamma0_auto:
+            value: Any = "auto"
+        elif name == "entry_heading" and raw is None:
+            value = "auto"
+        else:
+            value = float(raw) / _UNITS[unit][0]
+        emit(_key(stem, unit), value, note, unit)
+    lines += ["", "[vehicle]"]
+    for stem, (name, unit, note) in _VEHICLE.items():
+        emit(_key(stem, unit), float(getattr(cfg.vehicle, name)) / _UNITS[unit][0], note, unit)
+    lines += ["", "[guidance]"]
+    if comments:
+        lines.append("# FNPEG settings (GuidanceConfig; docs/guidance.md, docs/design.md)")
+    for key, (name, unit) in _guidance_keys().items():
+        raw = getattr(cfg.guidance, name)
+        if raw is None:
+            value = "auto"
+        elif isinstance(raw, (bool, str, int)):
+            value = raw
+        else:
+            value = float(raw) / _UNITS[unit][0]
+        u = _UNITS[unit][1]
+        lines.append(f"{key} = {_fmt(value)}" + (f"  # [{u}]" if comments and u else "")
+                     + ("  # \"auto\": the mode's default" if comments and raw is None else ""))
+    lines += ["", "[atmosphere]"]
+    emit("flight", cfg.atmosphere, _ATMOSPHERE["flight"], "")
+    emit("dispersions", cfg.dispersions, _ATMOSPHERE["dispersions"], "")
+    lines += ["", "[dispersions]"]
+    if comments:
+        lines += ["# Entry-state and vehicle dispersions of `campaign`: an offset added to the",
+                  "# nominal value above, in the key's unit, drawn per case from (seed, case).",
+                  "# { distribution = \"normal\", sd = SD, truncate_sd = 3.0 } or",
+                  "# { distribution = \"uniform\", low = LO, high = HI }. The dispersed",
+                  "# ballistic coefficient and L/D are truth: guidance keeps the nominal ones.",
+                  "# Examples (uncomment to use):"]
+    examples = {"flight_path_angle_deg": {"distribution": "normal", "sd": 0.05},
+                "speed_mps": {"distribution": "normal", "sd": 5.0},
+                "heading_deg": {"distribution": "normal", "sd": 0.05},
+                "latitude_deg": {"distribution": "uniform", "low": -0.05, "high": 0.05},
+                "longitude_deg": {"distribution": "uniform", "low": -0.05, "high": 0.05},
+                "ballistic_coefficient_kg_m2": {"distribution": "normal", "sd": 3.0},
+                "lift_to_drag": {"distribution": "normal", "sd": 0.005}}
+    for key, (name, unit) in _DISPERSIONS.items():
+        dist = getattr(cfg.entry_dispersions, name)
+        if dist is not None:
+            f = _UNITS[unit][0]
+            d: dict[str, Any] = ({"distribution": "uniform", "low": dist.low / f,
+                                  "high": dist.high / f} if dist.kind == "uniform" else
+                                 {"distribution": "normal", "sd": dist.sd / f,
+                                  "truncate_sd": dist.truncate_sd})
+            lines.append(f"{key} = {_fmt(d)}")
+        elif comments:
+            lines.append(f"# {key} = {_fmt(examples[key])}")
+    return "\n".join(lines) + "\n"
+
+
+def _source_note(cfg: MissionConfig) -> str:
+    return f" from {cfg.source}" if cfg.source is not None else ""
+
+
+def load_config(path: str | os.PathLike[str]) -> MissionConfig:
+    """Read and validate a mission file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"--config {p}: cannot read it ({exc.strerror or exc})") from None
+    return parse_config(text, source=p)
+
+
+def resolve_config(config: MissionConfig | str | os.PathLike[str] | None) -> MissionConfig:
+    """A MissionConfig from a MissionConfig (unchanged), a path, or None (the defaults)."""
+    if config is None:
+        return MissionConfig()
+    if isinstance(config, MissionConfig):
+        return config
+    if isinstance(config, (str, os.PathLike)):
+        return load_config(config)
+    raise ConfigError(f"config = {config!r}: give a mission file path or a MissionConfig")
+
+
+def parse_config(text: str, source: str | os.PathLike[str] | None = None) -> MissionConfig:
+    """Parse and validate the text of a mission file (``source`` names it in errors)."""
+    where = str(source) if source is not None else "mission file"
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+    unknown = sorted(set(data) - set(_SECTIONS))
+    if unknown:
+        raise ConfigError(f"{where}: unknown section [{unknown[0]}]; allowed sections: "
+                          + ", ".join(f"[{s}]" for s in _SECTIONS))
+    for s in _SECTIONS:
+        if not isinstance(data.get(s, {}), dict):
+            raise ConfigError(f"{where}: {s} must be a section [{s}], got a value")
+    mission_keys = {_key(s, u): (n, u) for s, (n, u, _) in _MISSION.items()}
+    vehicle_keys = {_key(s, u): (n, u) for s, (n, u, _) in _VEHICLE.items()}
+    m_kw, auto = _section(where, "mission", data.get("mission", {}), mission_keys)
+    gamma0_auto = "entry_flight_path_angle" in auto
+    if "entry_heading" in auto:
+        m_kw["entry_heading"] = None
+    v_kw, _ = _section(where, "vehicle", data.get("vehicle", {}), vehicle_keys)
+    g_kw, g_auto = _section(where, "guidance", data.get("guidance", {}), _guidance_keys())
+    for name in g_auto:
+        g_kw[name] = None
+    keys_of = {"mission": mission_keys, "vehicle": vehicle_keys, "guidance": _guidance_keys()}
+    built = {}
+    for sec, cls, kw in (("mission", Mission, m_kw), ("vehicle", Vehicle, v_kw),
+                         ("guidance", GuidanceConfig, g_kw)):
+        try:
+            built[sec] = cls(**kw)
+        except ConfigError as exc:
+            raise _in_user_units(where, sec, keys_of[sec], data.get(sec, {}), exc) from None
+    atm = data.get("atmosphere", {})
+    _no_unknown(where, "atmosphere", atm, list(_ATMOSPHERE))
+    flight = _string(where, "atmosphere", "flight", atm.get("flight", "mars"))
+    disp = _string(where, "atmosphere", "dispersions", atm.get("dispersions", "paper"))
+    _check_atmospheres(where, flight, disp)
+    entry = _entry_dispersions(where, data.get("dispersions", {}))
+    _check_ends(where, entry, built["mission"], built["vehicle"], keys_of)
+    return MissionConfig(built["mission"], built["vehicle"], built["guidance"], flight, disp,
+                         entry, gamma0_auto, Path(source) if source is not None else None)
+
+
+def _check_ends(where: str, entry: EntryDispersions, mission: Mission, vehicle: Vehicle,
+                keys_of: Mapping[str, Mapping[str, tuple[str, str]]]) -> None:
+    """Refuse a dispersion whose extreme offset takes the mission or vehicle out of range."""
+    for key, (name, unit) in _DISPERSIONS.items():
+        dist = getattr(entry, name)
+        if dist is None:
+            continue
+        for end in dist.bounds:
+            offsets = dict.fromkeys(ENTRY_FIELDS, 0.0)
+            offsets[name] = end
+            sec = "vehicle" if name in ("ballistic_coefficient", "lift_to_drag") else "mission"
+            try:
+                entry.case_vehicle(vehicle, offsets) if sec == "vehicle" else \
+                    entry.case_mission(mission, offsets)
+            except ConfigError as exc:
+                factor, label = _UNITS[unit]
+                why = _in_user_units(where, sec, keys_of[sec], {}, exc)
+                raise ConfigError(f"{where}: [dispersions] {key}: the offset {end / factor:g}"
+                                  f"{' ' + label if label else ''} at the end of its range "
+                                  f"leaves the allowed range: {why}") from None
+
+
+def _no_unknown(where: str, section: str, values: Mapping[str, Any], allowed: list[str]
+                ) -> None:
+    unknown = sorted(set(values) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: [{section}] unknown key {unknown[0]!r}; allowed keys: "
+                          + ", ".join(allowed))
+
+
+def _string(where: str, section: str, key: str, value: Any) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"{where}: [{section}] {key} = {value!r} must be a non-empty string")
+    return value.strip()
+
+
+def _section(where: str, section: str, values: Mapping[str, Any],
+             keys: Mapping[str, tuple[str, str]]) -> tuple[dict[str, Any], set[str]]:
+    """SI keyword arguments of one section and the fields given as "auto"."""
+    _no_unknown(where, section, values, list(keys))
+    defaults = {"mission": Mission(), "vehicle": Vehicle(), "guidance": GuidanceConfig()}
+    kw: dict[str, Any] = {}
+    auto: set[str] = set()
+    for key, value in values.items():
+        name, unit = keys[key]
+        default = getattr(defaults[section], name)
+        autoable = name in ("entry_flight_path_angle", "entry_heading", "max_reversals")
+        if autoable and value == "auto":
+            auto.add(name)
+            continue
+        if isinstance(default, bool) or isinstance(default, str):
+            if type(value) is not type(default):
+                raise ConfigError(f"{where}: [{section}] {key} = {value!r} must be a "
+                                  f"{'boolean' if isinstance(default, bool) else 'string'}")
+            kw[name] = value
+        elif isinstance(default, int) or name == "max_reversals":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{where}: [{section}] {key} = {value!r} must be an integer"
+                                  + (" or \"auto\"" if autoable else ""))
+            kw[name] = value
+        else:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value):
+                raise ConfigError(f"{where}: [{section}] {key} = {value!r} must be a finite "
+                                  f"number in {_UNITS[unit][1] or 'units of 1'}"
+                                  + (" or \"auto\"" if autoable else ""))
+            kw[name] = float(value) * _UNITS[unit][0]
+    return kw, auto
+
+
+_RANGE = re.compile(r"^\w+\.(\w+) = .*? is outside the allowed range \[([^,]+), ([^\]]+)\]"
+                    r"(?: (\S+))?$")
+
+
+def _in_user_units(where: str, section: str, keys: Mapping[str, tuple[str, str]],
+                   values: Mapping[str, Any], exc: ConfigError) -> ConfigError:
+    """The dataclass's range error restated with the file's key, value, range and unit."""
+    m = _RANGE.match(str(exc))
+    by_field = {name: (key, unit) for key, (name, unit) in keys.items()}
+    if m is None or m.group(1) not in by_field:
+        return ConfigError(f"{where}: [{section}] {exc}")
+    key, unit = by_field[m.group(1)]
+    factor, label = _UNITS[unit]
+    si_unit = m.group(4) or ""
+    # the dataclass checks angles in degrees already and everything else in SI
+    scale = 1.0 if si_unit == "deg" else factor
+    lo, hi = float(m.group(2)) / scale, float(m.group(3)) / scale
+    shown = values.get(key, "the dispersed value")
+    return ConfigError(f"{where}: [{section}] {key} = {shown!r} is outside the allowed range "
+                       f"[{lo:g}, {hi:g}]" + (f" {label}" if label else ""))
+
+
+def _check_atmospheres(where: str, flight: str, dispersions: str) -> None:
+    from rhoguide.campaign.dispersions import parse_dispersions
+
+    if flight not in ("exponential", "mars") and not (flight.startswith("gram:")
+                                                        and len(flight) > 5):
+        raise ConfigError(f"{where}: [atmosphere] flight = {flight!r}: allowed exponential, "
+                          "mars, gram:PATH")
+    try:
+        parse_dispersions(dispersions)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: [atmosphere] {exc}") from None
+
+
+def _entry_dispersions(where: str, values: Mapping[str, Any]) -> EntryDispersions:
+    _no_unknown(where, "dispersions", values, list(_DISPERSIONS))
+    out: dict[str, Distribution] = {}
+    for key, spec in values.items():
+        name, unit = _DISPERSIONS[key]
+        factor, label = _UNITS[unit]
+        label = label or "units of 1"
+        if not isinstance(spec, dict):
+            raise ConfigError(f"{where}: [dispersions] {key} = {spec!r} must be a table, e.g. "
+                              "{ distribution = \"normal\", sd = 0.1 }")
+        kind = spec.get("distribution")
+        allowed = {"normal": ("sd", "truncate_sd"), "uniform": ("low", "high")}
+        if kind not in allowed:
+            raise ConfigError(f"{where}: [dispersions] {key}.distribution = {kind!r}: allowed "
+                              "normal, uniform")
+        extra = sorted(set(spec) - {"distribution", *allowed[kind]})
+        if extra:
+            raise ConfigError(f"{where}: [dispersions] {key}: unknown key {extra[0]!r} for a "
+                              f"{kind} distribution; allowed keys: distribution, "
+                              + ", ".join(allowed[kind]))
+        params: dict[str, float] = {}
+        for p in allowed[kind]:
+            if p not in spec:
+                if p == "truncate_sd":
+                    continue
+                raise ConfigError(f"{where}: [dispersions] {key}: a {kind} distribution needs "
+                                  f"{p} [{label}]")
+            v = spec[p]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"{where}: [dispersions] {key}.{p} = {v!r} must be a finite "
+                                  f"number [{label if p != 'truncate_sd' else 'sd'}]")
+            params[p] = float(v) * (1.0 if p == "truncate_sd" else factor)
+        if kind == "normal" and params["sd"] <= 0.0:
+            raise ConfigError(f"{where}: [dispersions] {key}.sd = {spec['sd']!r} is outside "
+                              f"the allowed range (0, inf) {label}")
+        if kind == "normal" and not 0.5 <= params.get("truncate_sd", 3.0) <= 10.0:
+            raise ConfigError(f"{where}: [dispersions] {key}.truncate_sd = "
+                              f"{spec['truncate_sd']!r} is outside the allowed range [0.5, 10] "
+                              "sd")
+        if kind == "uniform" and params["low"] > params["high"]:
+            raise ConfigError(f"{where}: [dispersions] {key}: low = {spec['low']!r} is above "
+                              f"high = {spec['high']!r} {label}")
+        out[name] = Distribution(kind, **params)
+    return EntryDispersions(**out)
+
+
+def write_gamma0(path: str | os.PathLike[str], gamma0: float) -> Path:
+    """Set ``[mission] entry_flight_path_angle_deg`` of the mission file at ``path`` to
+    ``gamma0`` [rad] (what ``rhoguide trim --config`` does); every other line is kept as it
+    is. The new file is validated before it replaces the old one (atomically)."""
+    from rhoguide._io import file_mode
+
+    p = Path(path)
+    lines = p.read_text().splitlines()
+    new = f"entry_flight_path_angle_deg = {round(gamma0 / DEG, 6)!r}"
+    section, header, done = None, None, False
+    for i, line in enumerate(lines):
+        m = re.match(r"\s*\[([^\]]+)\]", line)
+        if m:
+            section = m.group(1).strip()
+            header = i if section == "mission" else header
+        elif section == "mission" and re.match(r"\s*entry_flight_path_angle_deg\s*=", line):
+            lines[i] = new
+            done = True
+    if not done:
+        if header is None:
+            lines += ["", "[mission]", new]
+        else:
+            lines.insert(header + 1, new)
+    text = "\n".join(lines) + "\n"
+    parse_config(text, source=p)
+    tmp = p.with_name(f".{p.name}.tmp")
+    tmp.write_text(text)
+    os.chmod(tmp, file_mode())
+    tmp.replace(p)
+    return p
