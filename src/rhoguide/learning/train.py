@@ -352,7 +352,10 @@ def train(
             baseline=config.baseline,
         )
         if init_model is not None:
-            model.load_state_dict(init_model.state_dict())
+            # A banded checkpoint's spread head and bands describe the old weights: they are
+            # not carried over (refit them with ``rhoguide calibrate`` after training).
+            model.load_state_dict({k: v for k, v in init_model.state_dict().items()
+                                   if not k.startswith("spread")})
         else:
             model.fit_normalisation(
                 tr["features"].values, tr["length"].values, tr["eta"].values
