@@ -11,7 +11,15 @@ from typing import Annotated, Any
 import typer
 
 from rhoguide.cli import app
-from rhoguide.cli._common import BackendChoice, Lateral, emit_json, friendly_errors, parse_gamma0
+from rhoguide.cli._common import (
+    CONFIG_HELP,
+    BackendChoice,
+    Lateral,
+    emit_json,
+    friendly_errors,
+    load_mission_file,
+    parse_gamma0,
+)
 from rhoguide.errors import ConfigError
 
 #: Largest --cases accepted (days of computing on a workstation; the paper flies 5000).
@@ -38,10 +46,10 @@ def _default_out(estimator: str, dispersions: str, seed: int, noise: bool) -> Pa
 def campaign(
     estimator: Annotated[str, typer.Option(help="estimator: exponential | fading-memory | ideal | oracle | lstm | ekf, an installed plug-in, or FILE.py:CLASS / MODULE:CLASS")],  # noqa: E501
     cases: Annotated[int, typer.Option(help="number of cases (>= 1)")],
-    dispersions: Annotated[str, typer.Option(help="paper | nominal | gram:PATH | uniform:dust=LO..HI,wave=LO..HI,rpscale=X")] = "paper",  # noqa: E501
+    dispersions: Annotated[str | None, typer.Option(help="truth atmosphere: paper | nominal | gram:PATH | uniform:dust=LO..HI,wave=LO..HI,rpscale=X | mix:A|B (default: the --config file's [atmosphere] dispersions, else paper)")] = None,  # noqa: E501
     gamma0: Annotated[str | None, typer.Option(help="entry flight-path angle (deg), or 'auto' (trim on the preset's nominal atmosphere); default: the mission's")] = None,  # noqa: E501
     seed: Annotated[int, typer.Option(help="campaign seed (>= 0): case i draws from (seed, i)")] = 0,  # noqa: E501
-    lateral: Annotated[Lateral, typer.Option(help="guidance lateral channel (deadband is the paper's); recorded in config.json")] = Lateral.deadband,  # noqa: E501
+    lateral: Annotated[Lateral | None, typer.Option(help="guidance lateral channel (default: the --config file's, else deadband, the paper's); recorded in config.json")] = None,  # noqa: E501
     workers: Annotated[int | None, typer.Option(help="worker processes (default: all cores; not with --backend serial)")] = None,  # noqa: E501
     backend: Annotated[BackendChoice, typer.Option(help="where chunks run")] = BackendChoice.local,  # noqa: E501
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address tcp://HOST:PORT (--backend dask only); default: a local cluster")] = None,  # noqa: E501
@@ -54,9 +62,10 @@ def campaign(
     resume: Annotated[bool, typer.Option("--resume", help="continue the campaign in --out")] = False,  # noqa: E501
     progress: Annotated[bool, typer.Option(help="progress bar on stderr")] = True,
     json_out: Annotated[bool, typer.Option("--json", help="print the summary as one JSON object on stdout")] = False,  # noqa: E501
+    config: Annotated[Path | None, typer.Option(help=CONFIG_HELP + "; its [dispersions] (entry state, vehicle) are drawn per case and the values flown stored in cases.nc; --resume refuses a file whose mission, vehicle, guidance or dispersions differ from the stored campaign")] = None,  # noqa: E501
 ) -> None:
     """Run (or --resume) a Monte Carlo campaign; write shards, cases.nc, summary.json,
-    config.json and environment.json.
+    config.json, config.toml (the resolved mission file) and environment.json.
 
     Statistics count every case: within_2km is over all cases (a case that did not land is
     never within 2 km); the *_landed_* fields are over landed cases only. EDL quantities
@@ -90,6 +99,8 @@ def campaign(
     if model is not None and estimator != "lstm":
         raise ConfigError("--model is for --estimator lstm only")
     _check_estimator(estimator)
+    file = load_mission_file(config)
+    dispersions = dispersions or (file.dispersions if file is not None else "paper")
     try:
         spec = parse_dispersions(dispersions)
     except ConfigError as exc:
@@ -106,9 +117,9 @@ def campaign(
             estimator=estimator, cases=cases, dispersions=spec.name, seed=seed, out=out_dir,
             workers=workers, backend=backend.value, noise=noise, model=model,
             gamma0_deg=None if g is None else ("auto" if g == "auto" else float(str(gamma0))),
-            lateral=lateral.value, chunk_size=chunk_size, save_dataset=save_dataset,
-            resume=resume, progress=progress, scheduler=scheduler, deploy_box=deploy_box,
-            log=log)
+            lateral=None if lateral is None else lateral.value, chunk_size=chunk_size,
+            save_dataset=save_dataset, resume=resume, progress=progress, scheduler=scheduler,
+            deploy_box=deploy_box, log=log, config=file)
     except CampaignInterrupted as exc:
         typer.echo(str(exc), err=True)
         raise typer.Exit(130) from None

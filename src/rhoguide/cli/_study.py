@@ -8,10 +8,42 @@ from typing import Annotated
 import typer
 
 from rhoguide.cli import app
-from rhoguide.cli._common import emit_json, friendly_errors, parse_lateral
+from rhoguide.cli._common import (
+    CONFIG_HELP,
+    differs_from_defaults,
+    emit_json,
+    friendly_errors,
+    load_mission_file,
+    parse_lateral,
+)
 from rhoguide.errors import ConfigError
 
 _BACKENDS = ("local", "dask", "serial")
+_STUDY_CONFIG_HELP = (CONFIG_HELP + "; the study flies the paper's mission, vehicle and "
+                      "dispersions (its presets), so only [guidance] lateral may differ from "
+                      "`rhoguide config`'s; written to OUT/config.toml")
+
+
+def _study_lateral(command: str, config: Path | None, lateral: str | None, out: Path) -> str:
+    """The lateral channel of a study (``--lateral``, else the mission file's, else
+    deadband); a mission file that changes anything the study's presets fix is refused, and
+    the accepted one is saved as ``OUT/config.toml``."""
+    from dataclasses import replace
+
+    file = load_mission_file(config)
+    if file is None:
+        return lateral or "deadband"
+    changed = differs_from_defaults(file)
+    if changed:
+        raise ConfigError(
+            f"--config {config}: {command} flies the paper's mission, vehicle and dispersions "
+            f"(the study presets take no mission yet), but the file changes "
+            f"{', '.join(changed[:6])}{' ...' if len(changed) > 6 else ''}; only [guidance] "
+            "lateral may differ")
+    lateral = lateral or file.guidance.lateral
+    replace(file, guidance=replace(file.guidance, lateral=parse_lateral(lateral))).write(
+        Path(out) / "config.toml")
+    return lateral
 
 
 def _check_backend(backend: str, device: str = "auto") -> None:
@@ -31,8 +63,9 @@ def curriculum(
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address")] = None,
     device: Annotated[str, typer.Option(help="auto | cpu | cuda")] = "auto",
     resume: Annotated[bool, typer.Option(help="continue an interrupted curriculum")] = False,
-    lateral: Annotated[str, typer.Option(help="guidance lateral channel of every campaign: deadband (the paper's) | predictive")] = "deadband",  # noqa: E501
+    lateral: Annotated[str | None, typer.Option(help="guidance lateral channel of every campaign: deadband (the paper's) | predictive (default: the --config file's, else deadband)")] = None,  # noqa: E501
     json_out: Annotated[bool, typer.Option("--json", help="print the iterations as JSON")] = False,  # noqa: E501
+    config: Annotated[Path | None, typer.Option(help=_STUDY_CONFIG_HELP)] = None,
 ) -> None:
     """Curriculum learning with the LSTM in the loop (paper Algorithm 1)."""
     from dataclasses import replace
@@ -41,6 +74,7 @@ def curriculum(
     from rhoguide.reproduce import get_study_preset
 
     _check_backend(backend, device)
+    lateral = _study_lateral("curriculum", config, lateral, out)
     p = get_study_preset(preset)
     cfg = replace(p.curriculum, lateral=parse_lateral(lateral),
                   train=replace(p.curriculum.train, device=device))
@@ -64,8 +98,9 @@ def reproduce(
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address")] = None,
     device: Annotated[str, typer.Option(help="auto | cpu | cuda")] = "auto",
     resume: Annotated[bool, typer.Option(help="continue an interrupted reproduction")] = False,
-    lateral: Annotated[str, typer.Option(help="guidance lateral channel of every campaign: deadband (the paper's) | predictive")] = "deadband",  # noqa: E501
+    lateral: Annotated[str | None, typer.Option(help="guidance lateral channel of every campaign: deadband (the paper's) | predictive (default: the --config file's, else deadband)")] = None,  # noqa: E501
     sources: Annotated[list[str] | None, typer.Option("--sources", help="gram:PATH of a real MarsGRAM source for the generalisation stage (repeat for several; none: no such stage)")] = None,  # noqa: E501
+    config: Annotated[Path | None, typer.Option(help=_STUDY_CONFIG_HELP)] = None,
 ) -> None:
     """Data, training, curriculum, comparison and report: the paper's study in one command."""
     from dataclasses import replace
@@ -74,6 +109,7 @@ def reproduce(
     from rhoguide.reproduce import reproduce as run
 
     _check_backend(backend, device)
+    lateral = _study_lateral("reproduce", config, lateral, out)
     study = replace(get_study_preset(preset), lateral=parse_lateral(lateral))
     res = run(study, out, workers=workers, backend=backend,
               scheduler=scheduler, resume=resume, device=device, log=typer.echo,
