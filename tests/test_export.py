@@ -316,3 +316,15 @@ def test_onnx_without_the_package_is_a_message(tmp_path, monkeypatch):
     r = CliRunner().invoke(app, ["export", "--model", str(DEFAULT_CHECKPOINT), "--format",
                                  "onnx", "--out", str(tmp_path / "m.onnx")])
     assert r.exit_code == 2 and "rhoguide[onnx]" in r.output, r.output
+
+
+def test_load_checkpoint_reads_an_export(features):
+    """The torch side (evaluate, generalize, calibrate) takes an npz too: the same network,
+    so the same float32 forward to the bit."""
+    from rhoguide.learning.model import load_checkpoint
+
+    m_pt, meta_pt = load_checkpoint(DEFAULT_CHECKPOINT)
+    m_npz, meta_npz = load_checkpoint(DEFAULT_EXPORT)
+    assert meta_npz["model_config"] == meta_pt["model_config"]
+    assert meta_npz["spread_calibration"] == meta_pt["spread_calibration"]
+    np.testing.assert_array_equal(m_npz.predict(features), m_pt.predict(features))

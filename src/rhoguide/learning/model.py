@@ -345,11 +345,20 @@ def save_checkpoint(
 def load_checkpoint(
     path: str | os.PathLike[str], map_location: str | torch.device = "cpu"
 ) -> tuple[DensityLSTM, dict[str, Any]]:
-    """Read a checkpoint -> (model in eval mode, meta). ``meta`` is everything but the weights."""
+    """Read a checkpoint -> (model in eval mode, meta). ``meta`` is everything but the weights.
+
+    An ``.npz`` export (``rhoguide.learning.export``) is read too, as the same network (its
+    meta lacks the optimizer state)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"LSTM checkpoint not found: {path}")
     from rhoguide.errors import ConfigError
+    from rhoguide.learning.export import is_npz, load_npz
+
+    if is_npz(path) and path.is_file():
+        arrays = load_npz(path)
+        model = arrays.to_torch().to(map_location)
+        return model, {"model_config": asdict(arrays.config), **arrays.meta}
 
     if path.is_dir():
         raise ConfigError(f"{path} is a folder, not an LSTM checkpoint (e.g. {path}/best.pt)")
