@@ -189,3 +189,22 @@ def test_resume_with_another_mission_is_refused(tmp_path: Path) -> None:
                                     guidance=cfg.guidance,
                                     entry_dispersions=fewer.entry_dispersions),
                      tmp_path / "c", backend="serial", resume=True, progress=False)
+
+
+def test_fly_with_a_seed_reflies_the_campaign_case_of_the_file(tmp_path: Path) -> None:
+    """``rhoguide.fly(config=..., seed=S, case=I)`` flies campaign case I of seed S of the
+    file: its atmosphere, entry state and truth vehicle (the same numbers, exactly)."""
+    import rhoguide
+    from rhoguide.constants import DEG as D
+
+    res = rhoguide.campaign(estimator="oracle", cases=3, seed=5, config=EXAMPLE,
+                            backend="serial", workers=None)
+    flight = rhoguide.fly(estimator="oracle", config=EXAMPLE, seed=5, case=2)
+    ds = res.cases.sel(case=2)
+    assert flight.result.miss[0] == ds["miss_m"].values
+    assert flight.result.peak_load_g[0] == ds["peak_load_g"].values
+    flown = flight.summary()["flown"]
+    assert flown["entry_speed_mps"] == ds["entry_speed_mps"].values
+    assert flown["entry_flight_path_angle_deg"] * D == pytest.approx(
+        float(ds["entry_flight_path_angle_rad"]), rel=1e-15)  # one division, one product
+    assert flown["ballistic_coefficient_kg_m2"] == ds["ballistic_coefficient_kg_m2"].values

@@ -45,13 +45,15 @@ def _check_index(name: str, value: Any) -> int:
 
 
 def resolve_atmosphere(atmosphere: Any, seed: int | None, case: int,
-                       mission: Mission | None = None) -> tuple[AtmosphereTable, dict[str, Any]]:
+                       mission: Mission | None = None, dispersions: str = "paper"
+                       ) -> tuple[AtmosphereTable, dict[str, Any]]:
     """Truth table and its description for ``atmosphere``: ``"exponential"``, ``"mars"``
-    (nominal without ``seed``, else case ``case`` of the paper's dispersions with that seed),
+    (the nominal atmosphere of ``dispersions`` without ``seed``, else case ``case`` of a
+    campaign with those dispersions and that seed),
     ``"gram:PATH"`` (profile ``seed``, else ``case``), or an Atmosphere / AtmosphereTable."""
     from rhoguide.atmosphere import ExponentialAtmosphere, load_marsgram
     from rhoguide.atmosphere.base import TRUTH_GRID, Atmosphere, AtmosphereTable
-    from rhoguide.campaign.dispersions import DispersionSpec, draw
+    from rhoguide.campaign.dispersions import draw, parse_dispersions
 
     _check_index("case", case)
     if seed is not None:
@@ -73,11 +75,13 @@ def resolve_atmosphere(atmosphere: Any, seed: int | None, case: int,
             if case != 0:
                 raise ConfigError(f"case = {case} needs a seed (atmosphere 'mars' without a "
                                   "seed is the nominal atmosphere)")
-            return nominal_atmosphere("paper", mission), {"atmosphere": "mars",
-                                                          "dispersions": "nominal"}
-        params = draw(DispersionSpec.paper(), seed, case)
-        table = dispersed_atmosphere(seed, case, "paper", mission)
-        return table, {"atmosphere": "mars", "dispersions": "paper", "seed": seed,
+            return nominal_atmosphere(dispersions, mission), {
+                "atmosphere": "mars", "dispersions": "nominal" if dispersions == "paper"
+                else f"nominal of {dispersions}"}
+        spec = parse_dispersions(dispersions)
+        params = draw(spec, seed, case)
+        table = dispersed_atmosphere(seed, case, spec.name, mission)
+        return table, {"atmosphere": "mars", "dispersions": spec.name, "seed": seed,
                        "case": case, "dust": params.dust, "wave_offset": params.wave_offset,
                        "atmosphere_seed": params.atmosphere_seed, "rpscale": params.rpscale}
     if atmosphere.startswith("gram:"):

@@ -208,7 +208,9 @@ def fly(
             the paper's dispersions), ``"gram:PATH"`` (profile ``seed``, else ``case``), or an
             Atmosphere / AtmosphereTable. None: the config's ``[atmosphere] flight``, else
             ``"mars"``.
-        seed, case: which dispersed atmosphere (and noise stream) to fly.
+        seed, case: which dispersed atmosphere (and noise stream) to fly: case ``case`` of
+            a campaign with seed ``seed`` (with a ``config``: of its dispersions, its entry
+            and vehicle dispersions included, so the flight re-flies that campaign case).
         gamma0_deg: entry flight-path angle [deg], ``"auto"`` (trim against the truth with
             perfect density knowledge), or None (the mission's).
         noise: the paper's Table 4 measurement noise, on the stream of campaign case
@@ -229,7 +231,7 @@ def fly(
     """
     from dataclasses import replace
 
-    from rhoguide.campaign.dispersions import DispersionSpec, draw
+    from rhoguide.campaign.dispersions import DispersionSpec, draw, parse_dispersions
     from rhoguide.constants import DEG
     from rhoguide.errors import check_range
     from rhoguide.estimators.registry import make_estimator
@@ -259,7 +261,8 @@ def fly(
             raise ConfigError(f"lateral = {lateral!r}: allowed {', '.join(LATERAL_MODES)}")
         guidance = replace(guidance, lateral=lateral)
     box = DeployBox.parse(deploy_box) if isinstance(deploy_box, str) else deploy_box
-    truth, described = resolve_atmosphere(atmosphere, seed, case, mission)
+    dispersions = file.dispersions if file is not None else "paper"
+    truth, described = resolve_atmosphere(atmosphere, seed, case, mission, dispersions)
     if isinstance(gamma0_deg, str):
         if gamma0_deg.strip().lower() != "auto":
             raise ConfigError(f"gamma0_deg = {gamma0_deg!r}: give degrees in [-60, 0] or 'auto'")
@@ -275,6 +278,23 @@ def fly(
     est = make_estimator(name, **options)
     # the noise stream of the campaign case this flight re-flies (draw(spec, seed, case))
     noise_seed = draw(DispersionSpec.paper(), seed or 0, case).noise_seed
+    entry = file.entry_dispersions if file is not None else None
+    states = vehicles = None
+    if entry is not None and entry.active and seed is not None:
+        # campaign case (seed, case) of the file: its entry state and truth vehicle too
+        offsets = draw(parse_dispersions(dispersions), seed, case, entry).entry_offsets
+        flown_m, flown_v = entry.case_mission(mission, offsets), entry.case_vehicle(vehicle,
+                                                                                  offsets)
+        states = flown_m.entry_cartesian()[None, :]
+        vehicles = [flown_v]
+        described = {**described, "flown": {
+            "entry_flight_path_angle_deg": flown_m.entry_flight_path_angle / DEG,
+            "entry_speed_mps": flown_m.entry_speed, "entry_heading_deg": flown_m.heading / DEG,
+            "entry_latitude_deg": flown_m.entry_latitude / DEG,
+            "entry_longitude_deg": flown_m.entry_longitude / DEG,
+            "ballistic_coefficient_kg_m2": flown_v.ballistic_coefficient,
+            "lift_to_drag": flown_v.lift_to_drag}}
     res = simulate(mission, vehicle, guidance, [truth], est,
-                   noise=NoiseModel() if noise else None, noise_seeds=[noise_seed], record=True)
+                   noise=NoiseModel() if noise else None, noise_seeds=[noise_seed], record=True,
+                   entry_states=states, vehicles=vehicles)
     return Flight(res, mission, vehicle, guidance, truth, name, described, bool(noise), box)

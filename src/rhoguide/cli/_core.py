@@ -46,7 +46,7 @@ def check_atmosphere(atmosphere: str) -> str:
 def fly(
     estimator: Annotated[str, typer.Option(help="estimator: exponential | fading-memory | ideal | oracle | lstm | ekf, an installed plug-in, or FILE.py:CLASS / MODULE:CLASS")] = "exponential",  # noqa: E501
     atmosphere: Annotated[str | None, typer.Option(help="truth atmosphere: exponential | mars | gram:PATH (default: the --config file's [atmosphere] flight, else mars)")] = None,  # noqa: E501
-    seed: Annotated[int | None, typer.Option(help="mars: campaign seed of a paper-dispersion draw (none: the nominal atmosphere); gram: profile index")] = None,  # noqa: E501
+    seed: Annotated[int | None, typer.Option(help="mars: campaign seed of a dispersion draw (the paper's, or the --config file's, its entry and vehicle dispersions included; none: the nominal atmosphere); gram: profile index")] = None,  # noqa: E501
     case: Annotated[int, typer.Option(help="case index within the seed's campaign (needs --seed)")] = 0,  # noqa: E501
     gamma0: Annotated[str | None, typer.Option(help="entry flight-path angle (deg), or 'auto' (trim against the truth atmosphere); default: the mission's")] = None,  # noqa: E501
     noise: Annotated[bool, typer.Option("--noise", help="paper Table 4 measurement noise")] = False,  # noqa: E501
