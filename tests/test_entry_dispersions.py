@@ -136,7 +136,7 @@ def test_campaign_from_a_file_stores_the_flown_inputs_and_is_the_same_in_process
     examples/dispersed_mission.toml: cases.nc holds what each case flew (nominal + its
     drawn offsets, with units), serial and two worker processes give identical numbers."""
     import rhoguide
-    from rhoguide.campaign.runner import ENTRY_VARIABLES
+    from rhoguide.campaign.entry import ENTRY_VARIABLES
     from rhoguide.missionfile import load_config
 
     cfg = load_config(EXAMPLE)

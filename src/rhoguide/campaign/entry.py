@@ -23,14 +23,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from statistics import NormalDist
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from rhoguide.errors import ConfigError, check_range
 
-__all__ = ["ENTRY_FIELDS", "ENTRY_UNITS", "Distribution", "EntryDispersions"]
+if TYPE_CHECKING:
+    import xarray as xr
+
+__all__ = ["ENTRY_FIELDS", "ENTRY_UNITS", "ENTRY_VARIABLES", "Distribution", "EntryDispersions",
+           "entry_dataset"]
 
 #: The dispersed quantities, in the order their variates are drawn.
 ENTRY_FIELDS: tuple[str, ...] = ("flight_path_angle", "speed", "heading", "latitude",
@@ -192,3 +196,34 @@ class EntryDispersions:
                 except ConfigError as exc:
                     raise ConfigError(f"dispersions.{f}: the offset {end:g} {ENTRY_UNITS[f]} "
                                       f"at the end of its range gives {exc}") from None
+
+
+#: cases.nc variables of the flown entry state and truth vehicle (campaigns with entry
+#: dispersions): (name, attribute of the case's Mission or Vehicle, units, long name)
+ENTRY_VARIABLES: tuple[tuple[str, str, str, str], ...] = (
+    ("entry_flight_path_angle_rad", "entry_flight_path_angle", "rad",
+     "entry flight-path angle flown (dispersed)"),
+    ("entry_speed_mps", "entry_speed", "m s-1", "entry speed flown (dispersed)"),
+    ("entry_heading_rad", "heading", "rad", "entry heading flown, clockwise from north"),
+    ("entry_latitude_rad", "entry_latitude", "rad", "entry latitude flown (dispersed)"),
+    ("entry_longitude_rad", "entry_longitude", "rad", "entry longitude flown (dispersed)"),
+    ("ballistic_coefficient_kg_m2", "ballistic_coefficient", "kg m-2",
+     "truth ballistic coefficient flown (guidance keeps the nominal one)"),
+    ("lift_to_drag", "lift_to_drag", "1", "truth lift-to-drag ratio flown (guidance keeps "
+     "the nominal one)"),
+)
+assert len(ENTRY_VARIABLES) == len(ENTRY_FIELDS)
+
+
+def entry_dataset(missions: Sequence[Any], vehicles: Sequence[Any]) -> xr.Dataset:
+    """The entry state and truth vehicle each case flew (``ENTRY_VARIABLES``), dim
+    ``case``."""
+    import numpy as np
+    import xarray as xr
+
+    ds = xr.Dataset()
+    for name, attr, units, desc in ENTRY_VARIABLES:
+        src = vehicles if attr in ("ballistic_coefficient", "lift_to_drag") else missions
+        ds[name] = ("case", np.array([float(getattr(o, attr)) for o in src]))
+        ds[name].attrs.update(units=units, long_name=desc)
+    return ds

@@ -33,7 +33,7 @@ from rhoguide.campaign.dispersions import (
     truth_source_hash,
     truth_table,
 )
-from rhoguide.campaign.entry import ENTRY_FIELDS, EntryDispersions
+from rhoguide.campaign.entry import EntryDispersions, entry_dataset
 from rhoguide.campaign.executors import Backend, execute
 from rhoguide.errors import ConfigError
 
@@ -472,34 +472,6 @@ def run_chunk(task: ChunkTask) -> xr.Dataset:
     if missions is not None and vehicles is not None:
         ds = ds.assign(entry_dataset(missions, vehicles).variables)
     return _with_attrs(ds, cfg)
-
-
-#: cases.nc variables of the flown entry state and truth vehicle (campaigns with entry
-#: dispersions): (name, attribute of the case's Mission or Vehicle, units, long name)
-ENTRY_VARIABLES: tuple[tuple[str, str, str, str], ...] = (
-    ("entry_flight_path_angle_rad", "entry_flight_path_angle", "rad",
-     "entry flight-path angle flown (dispersed)"),
-    ("entry_speed_mps", "entry_speed", "m s-1", "entry speed flown (dispersed)"),
-    ("entry_heading_rad", "heading", "rad", "entry heading flown, clockwise from north"),
-    ("entry_latitude_rad", "entry_latitude", "rad", "entry latitude flown (dispersed)"),
-    ("entry_longitude_rad", "entry_longitude", "rad", "entry longitude flown (dispersed)"),
-    ("ballistic_coefficient_kg_m2", "ballistic_coefficient", "kg m-2",
-     "truth ballistic coefficient flown (guidance keeps the nominal one)"),
-    ("lift_to_drag", "lift_to_drag", "1", "truth lift-to-drag ratio flown (guidance keeps "
-     "the nominal one)"),
-)
-assert len(ENTRY_VARIABLES) == len(ENTRY_FIELDS)
-
-
-def entry_dataset(missions: Sequence[Any], vehicles: Sequence[Any]) -> xr.Dataset:
-    """The entry state and truth vehicle each case flew (``ENTRY_VARIABLES``), dim
-    ``case``."""
-    ds = xr.Dataset()
-    for name, attr, units, desc in ENTRY_VARIABLES:
-        src = vehicles if attr in ("ballistic_coefficient", "lift_to_drag") else missions
-        ds[name] = ("case", np.array([float(getattr(o, attr)) for o in src]))
-        ds[name].attrs.update(units=units, long_name=desc)
-    return ds
 
 
 def _with_attrs(ds: xr.Dataset, cfg: CampaignConfig) -> xr.Dataset:

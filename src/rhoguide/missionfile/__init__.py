@@ -15,7 +15,6 @@ module holds the names and units of the keys, never a second copy of the numbers
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import re
@@ -26,72 +25,25 @@ from pathlib import Path
 from typing import Any
 
 from rhoguide.campaign.entry import ENTRY_FIELDS, Distribution, EntryDispersions
-from rhoguide.constants import DEG, KM
+from rhoguide.constants import DEG
 from rhoguide.errors import ConfigError
 from rhoguide.guidance.fnpeg import GuidanceConfig
 from rhoguide.mission import Mission
+from rhoguide.missionfile._keys import (
+    _ATMOSPHERE,
+    _DISPERSIONS,
+    _MISSION,
+    _SECTIONS,
+    _UNITS,
+    _VEHICLE,
+    _guidance_keys,
+    _key,
+)
+from rhoguide.missionfile._render import _render
 from rhoguide.vehicle import Vehicle
 
 __all__ = ["MissionConfig", "default_toml", "load_config", "parse_config", "resolve_config",
            "write_gamma0"]
-
-#: user unit suffix -> (factor to SI, unit as printed)
-_UNITS: dict[str, tuple[float, str]] = {"deg": (DEG, "deg"), "km": (KM, "km"), "m": (1.0, "m"),
-                                        "mps": (1.0, "m/s"), "mps2": (1.0, "m/s^2"),
-                                        "kg": (1.0, "kg"), "kg_m2": (1.0, "kg/m^2"),
-                                        "": (1.0, "")}
-#: [mission]: key stem -> (Mission field, unit suffix, comment)
-_MISSION: dict[str, tuple[str, str, str]] = {
-    "entry_altitude": ("entry_altitude", "km", "entry interface altitude above the sphere"),
-    "entry_latitude": ("entry_latitude", "deg", "entry latitude, + north"),
-    "entry_longitude": ("entry_longitude", "deg", "entry longitude, + east"),
-    "entry_speed": ("entry_speed", "mps", "Mars-relative entry speed"),
-    "entry_flight_path_angle": ("entry_flight_path_angle", "deg",
-                                "entry flight-path angle (< 0: descending), or \"auto\": trim "
-                                "at run time (rhoguide trim --config FILE writes it here)"),
-    "entry_heading": ("entry_heading", "deg", "entry heading clockwise from north, or "
-                      "\"auto\": the great-circle azimuth to the target"),
-    "target_latitude": ("target_latitude", "deg", "target latitude"),
-    "target_longitude": ("target_longitude", "deg", "target longitude"),
-    "target_altitude": ("target_altitude", "km", "altitude of the end condition"),
-    "target_speed": ("target_speed", "mps", "speed of the end condition"),
-}
-_VEHICLE: dict[str, tuple[str, str, str]] = {
-    "mass": ("mass", "kg", "entry mass (does not enter the dynamics: beta does)"),
-    "ballistic_coefficient": ("ballistic_coefficient", "kg_m2", "m / (C_D A_ref)"),
-    "lift_to_drag": ("lift_to_drag", "", "trim lift-to-drag ratio"),
-    "nose_radius": ("nose_radius", "m", "nose radius of the Sutton-Graves heat rate"),
-}
-#: GuidanceConfig fields with a unit (the others are dimensionless, flags or names)
-_GUIDANCE_UNITS: dict[str, str] = {
-    "sigma_final": "deg", "fd_step": "deg", "deadband_initial": "deg", "deadband_final": "deg",
-    "reversal_cutoff": "km", "activation_load": "mps2", "initial_bank": "deg",
-    "ceiling": "km", "lateral_margin": "km", "predictive_reversal_cutoff": "km",
-    "predictive_sigma_final": "deg"}
-_ATMOSPHERE = {"flight": "truth atmosphere of `fly`: exponential | mars (nominal) | gram:PATH",
-               "dispersions": "truth dispersions of `campaign` (and the nominal atmosphere "
-                              "that `trim` trims on): paper | nominal | gram:PATH | "
-                              "uniform:... | mix:A|B"}
-#: [dispersions]: key -> (EntryDispersions field, unit suffix)
-_DISPERSIONS: dict[str, tuple[str, str]] = {
-    "flight_path_angle_deg": ("flight_path_angle", "deg"), "speed_mps": ("speed", "mps"),
-    "heading_deg": ("heading", "deg"), "latitude_deg": ("latitude", "deg"),
-    "longitude_deg": ("longitude", "deg"),
-    "ballistic_coefficient_kg_m2": ("ballistic_coefficient", "kg_m2"),
-    "lift_to_drag": ("lift_to_drag", "")}
-assert sorted(f for f, _ in _DISPERSIONS.values()) == sorted(ENTRY_FIELDS)
-_SECTIONS = ("mission", "vehicle", "guidance", "atmosphere", "dispersions")
-
-
-def _key(stem: str, unit: str) -> str:
-    return f"{stem}_{unit}" if unit else stem
-
-
-def _guidance_keys() -> dict[str, tuple[str, str]]:
-    """[guidance]: key -> (GuidanceConfig field, unit suffix), from the dataclass's fields."""
-    return {_key(f.name, _GUIDANCE_UNITS.get(f.name, "")): (f.name,
-                                                          _GUIDANCE_UNITS.get(f.name, ""))
-            for f in dataclasses.fields(GuidanceConfig)}
 
 
 @dataclass(frozen=True)
@@ -136,95 +88,6 @@ class MissionConfig:
 def default_toml() -> str:
     """The paper's mission as a commented mission file (``rhoguide config``)."""
     return _render(MissionConfig(), comments=True)
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, float):
-        return repr(round(v, 12))
-    if isinstance(v, Mapping):
-        return "{ " + ", ".join(f"{k} = {_fmt(x)}" for k, x in v.items()) + " }"
-    return str(v)
-
-
-def _render(cfg: MissionConfig, comments: bool) -> str:
-    lines = ["# rhoguide mission file: user units, the unit in each key's name."
-             if comments else f"# rhoguide mission file (resolved){_source_note(cfg)}"]
-    if comments:
-        lines += ["# Any key left out keeps its default; an unknown key is an error.",
-                  "# `rhoguide fly|campaign|trim|curriculum|reproduce --config FILE` read it;",
-                  "# options given on the command line override the file."]
-
-    def emit(key: str, value: Any, note: str, unit: str) -> None:
-        u = _UNITS[unit][1]
-        if comments:
-            lines.append(f"# {note}" + (f" [{u}]" if u else ""))
-        lines.append(f"{key} = {_fmt(value)}")
-
-    lines += ["", "[mission]"]
-    for stem, (name, unit, note) in _MISSION.items():
-        raw = getattr(cfg.mission, name)
-        if name == "entry_flight_path_angle" and cfg.gamma0_auto:
-            value: Any = "auto"
-        elif name == "entry_heading" and raw is None:
-            value = "auto"
-        else:
-            value = float(raw) / _UNITS[unit][0]
-        emit(_key(stem, unit), value, note, unit)
-    lines += ["", "[vehicle]"]
-    for stem, (name, unit, note) in _VEHICLE.items():
-        emit(_key(stem, unit), float(getattr(cfg.vehicle, name)) / _UNITS[unit][0], note, unit)
-    lines += ["", "[guidance]"]
-    if comments:
-        lines.append("# FNPEG settings (GuidanceConfig; docs/guidance.md, docs/design.md)")
-    for key, (name, unit) in _guidance_keys().items():
-        raw = getattr(cfg.guidance, name)
-        if raw is None:
-            value = "auto"
-        elif isinstance(raw, (bool, str, int)):
-            value = raw
-        else:
-            value = float(raw) / _UNITS[unit][0]
-        u = _UNITS[unit][1]
-        lines.append(f"{key} = {_fmt(value)}" + (f"  # [{u}]" if comments and u else "")
-                     + ("  # \"auto\": the mode's default" if comments and raw is None else ""))
-    lines += ["", "[atmosphere]"]
-    emit("flight", cfg.atmosphere, _ATMOSPHERE["flight"], "")
-    emit("dispersions", cfg.dispersions, _ATMOSPHERE["dispersions"], "")
-    lines += ["", "[dispersions]"]
-    if comments:
-        lines += ["# Entry-state and vehicle dispersions of `campaign`: an offset added to the",
-                  "# nominal value above, in the key's unit, drawn per case from (seed, case).",
-                  "# { distribution = \"normal\", sd = SD, truncate_sd = 3.0 } or",
-                  "# { distribution = \"uniform\", low = LO, high = HI }. The dispersed",
-                  "# ballistic coefficient and L/D are truth: guidance keeps the nominal ones.",
-                  "# Examples (uncomment to use):"]
-    examples = {"flight_path_angle_deg": {"distribution": "normal", "sd": 0.05},
-                "speed_mps": {"distribution": "normal", "sd": 5.0},
-                "heading_deg": {"distribution": "normal", "sd": 0.05},
-                "latitude_deg": {"distribution": "uniform", "low": -0.05, "high": 0.05},
-                "longitude_deg": {"distribution": "uniform", "low": -0.05, "high": 0.05},
-                "ballistic_coefficient_kg_m2": {"distribution": "normal", "sd": 3.0},
-                "lift_to_drag": {"distribution": "normal", "sd": 0.005}}
-    for key, (name, unit) in _DISPERSIONS.items():
-        dist = getattr(cfg.entry_dispersions, name)
-        if dist is not None:
-            f = _UNITS[unit][0]
-            d: dict[str, Any] = ({"distribution": "uniform", "low": dist.low / f,
-                                  "high": dist.high / f} if dist.kind == "uniform" else
-                                 {"distribution": "normal", "sd": dist.sd / f,
-                                  "truncate_sd": dist.truncate_sd})
-            lines.append(f"{key} = {_fmt(d)}")
-        elif comments:
-            lines.append(f"# {key} = {_fmt(examples[key])}")
-    return "\n".join(lines) + "\n"
-
-
-def _source_note(cfg: MissionConfig) -> str:
-    return f" from {cfg.source}" if cfg.source is not None else ""
 
 
 def load_config(path: str | os.PathLike[str]) -> MissionConfig:
