@@ -31,6 +31,14 @@ from rhoguide.simulation import simulate
 from rhoguide.vehicle import Vehicle
 
 MODES = ("deadband", "predictive")
+#: GuidanceConfig fields overriding the defaults of each mode (``--predictive``).
+OVERRIDES: dict[str, dict] = {m: {} for m in MODES}
+
+
+def mode_config(mode: str) -> GuidanceConfig:
+    """The guidance configuration benchmarked for ``mode``: the defaults of the mode, with
+    any ``--predictive`` overrides for the predictive mode."""
+    return replace(GuidanceConfig(), lateral=mode, **OVERRIDES[mode])
 
 
 def guidance_states(n: int):
@@ -39,7 +47,8 @@ def guidance_states(n: int):
     spec = DispersionSpec.paper()
     site = truth_site(Mission())
     tabs = [truth_table(draw(spec, 1, i), spec, *site) for i in range(n)]
-    res = simulate(Mission(), Vehicle(), GuidanceConfig(), tabs, OracleEstimator(),
+    res = simulate(Mission(), Vehicle(), GuidanceConfig(lateral="deadband"), tabs,
+                   OracleEstimator(),
                    record=True)
     k = res.guidance_start + 20
     nav = res.nav[np.arange(n), k]
@@ -52,7 +61,7 @@ def guidance_states(n: int):
 
 def call_latency(mode: str, nav, density, repeat: int) -> float:
     """Median seconds of one FNPEG.command over the batch (fresh state each time)."""
-    g = FNPEG(Mission(), Vehicle(), replace(GuidanceConfig(), lateral=mode))
+    g = FNPEG(Mission(), Vehicle(), mode_config(mode))
     calls = np.ones(len(nav), dtype=bool)
     times = []
     for _ in range(repeat + 1):  # the first call compiles / warms the caches
@@ -80,8 +89,7 @@ def flight_call_cost(mode: str, tabs) -> tuple[float, int]:
 
     module.FNPEG.command = timed
     try:
-        simulate(Mission(), Vehicle(), replace(GuidanceConfig(), lateral=mode), tabs,
-                 OracleEstimator())
+        simulate(Mission(), Vehicle(), mode_config(mode), tabs, OracleEstimator())
     finally:
         module.FNPEG.command = orig
     return spent[0] / max(spent[1], 1), spent[1]
@@ -89,7 +97,7 @@ def flight_call_cost(mode: str, tabs) -> tuple[float, int]:
 
 def campaign_wall(mode: str, cases: int) -> float:
     cfg = CampaignConfig(estimator="oracle", cases=cases, seed=1,
-                         guidance=replace(GuidanceConfig(), lateral=mode))
+                         guidance=mode_config(mode))
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         run_campaign(cfg, Path(d) / "c", backend="serial", progress=False)
@@ -103,8 +111,13 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5, help="latency repeats")
     ap.add_argument("--campaign-repeat", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--predictive", type=json.loads, default={},
+                    help='GuidanceConfig overrides of the predictive mode, JSON, e.g. '
+                         '\'{"lateral_energy_step": 0.005}\'')
+    ap.add_argument("--skip-campaign", action="store_true", help="latencies only")
     a = ap.parse_args()
-    out: dict = {}
+    OVERRIDES["predictive"] = dict(a.predictive)
+    out: dict = {"predictive_overrides": OVERRIDES["predictive"]}
     nav, density, tabs = guidance_states(a.batch)
     from rhoguide.estimators.base import OnboardDensity
 
@@ -127,6 +140,10 @@ def main() -> None:
     out["call_in_flight_ratio"] = p / d
     print(f"guidance time per case-call over {len(tabs)} whole flights: deadband "
           f"{d * 1e6:7.1f} us, predictive {p * 1e6:7.1f} us  ratio {p / d:5.2f}")
+    if a.skip_campaign:
+        if a.json:
+            a.json.write_text(json.dumps(out, indent=1))
+        return
     walls: dict[str, list[float]] = {m: [] for m in MODES}
     campaign_wall("predictive", 2)  # warm the numba caches of both kernels
     for _ in range(a.campaign_repeat):

@@ -61,8 +61,10 @@ def test_predicted_crossrange_matches_flown_without_reversals(truth) -> None:
     the density exact the prediction differs from the flight only by (a) the bank magnitude,
     predicted on the line sigma0 -> sigma_f solved at guidance start but re-solved every
     second in flight (the planar longitudinal predictor ignores rotation, so sigma0 drifts
-    by a few degrees; near 90 deg |sin sigma| changes by well under 1 %), (b) the 0.005
-    energy step (docs/design.md s.4: under 10 m in range; similar laterally), (c) the 1 Hz
+    by a few degrees; near 90 deg |sin sigma| changes by well under 1 %), (b) the energy
+    step (docs/design.md s.4: 0.005, under 10 m in range; the crossrange predictions step
+    0.005 at low drag up to 0.02 at high drag, 0.3 m from the uniform 0.005 here and under
+    25 m on 60 dispersed cases, docs/results.md "Cost"), (c) the 1 Hz
     zero-order hold of the flown bank against the predictor's continuous profile, and
     (d) the frame: the flight's crossrange is measured from the entry-to-target great
     circle, the prediction from the line through the target along the final heading (the
@@ -150,6 +152,47 @@ def test_planned_predictor_reduces_to_held_and_reversed(truth) -> None:
     assert np.isfinite(planned) and abs(planned - held) * R_MARS < 5e3
 
 
+def test_drag_scaled_lateral_step(truth) -> None:
+    """propagate_lateral: with drag_ref <= 0 it is propagate_rotating at the uniform step
+    (bit-identical); with the drag-scaled step (0.005 at low drag up to 0.02) from the
+    thin air at 60 km the final crossrange stays within 25 m of the uniform 0.005 step,
+    where the uniform 0.02 step alone is off by more (measured: 0.4 m against 128 m, of a
+    55 km final crossrange). 25 m: the largest gap measured at guidance start on 60 dispersed cases
+    (docs/results.md, "Cost"), well under the ~350 m the crossrange moves per second of
+    turn at that time, which sets the reversal timing."""
+    from rhoguide.atmosphere.base import ONBOARD_GRID
+    from rhoguide.constants import G0_MARS, OMEGA_MARS, TIME_SCALE, VELOCITY_SCALE
+    from rhoguide.guidance._predictor import (
+        propagate_lateral,
+        propagate_rotating,
+        target_components,
+    )
+
+    row = np.ascontiguousarray(truth.log_density(ONBOARD_GRID.values))
+    nav = MISSION.entry_spherical()
+    nav[0] = R_MARS + 60e3
+    y0 = np.array([nav[0] / R_MARS, nav[1], nav[2], nav[3] / VELOCITY_SCALE, nav[4], nav[5]])
+    e0 = R_MARS / nav[0] - 0.5 * (nav[3] / VELOCITY_SCALE) ** 2
+    ef = MISSION.final_energy
+    common = (80 * DEG, e0, 1.0, ef + 1.0, y0, e0, ef, 90 * DEG, row, ONBOARD_GRID.start,
+              ONBOARD_GRID.step, 1.0, 1.0, VEHICLE.lift_to_drag,
+              R_MARS / (2 * VEHICLE.ballistic_coefficient), R_MARS, OMEGA_MARS * TIME_SCALE)
+
+    def cross(fn, *steps) -> float:
+        y = np.zeros(6)
+        assert fn(*common, *steps, 200e3, y) == 0
+        return target_components(y, MISSION.target_longitude, MISSION.target_latitude)[1] \
+            * R_MARS
+
+    fine = cross(propagate_rotating, 0.005)
+    assert cross(propagate_lateral, 0.005, 0.005, 0.0) == fine
+    assert cross(propagate_lateral, 0.005, 0.02, 0.0) == cross(propagate_rotating, 0.02)
+    scaled = cross(propagate_lateral, 0.005, 0.02, 4.0 / G0_MARS)
+    coarse = cross(propagate_rotating, 0.02)
+    assert abs(scaled - fine) < 25.0, (scaled, fine)
+    assert abs(coarse - fine) > abs(scaled - fine)
+
+
 @pytest.mark.parametrize(("field", "value", "words"), [
     ("lateral", "sideways", ["guidance.lateral", "'deadband'", "'predictive'"]),
     ("max_reversals", -1, ["guidance.max_reversals"]),
@@ -162,6 +205,8 @@ def test_planned_predictor_reduces_to_held_and_reversed(truth) -> None:
     ("lateral_skip", -1, ["guidance.lateral_skip"]),
     ("predictive_reversal_cutoff", -1.0, ["guidance.predictive_reversal_cutoff"]),
     ("predictive_freeze_fraction", 0.9, ["guidance.predictive_freeze_fraction"]),
+    ("lateral_energy_step", 0.0, ["guidance.lateral_energy_step"]),
+    ("lateral_step_drag", -1.0, ["guidance.lateral_step_drag", "m/s^2"]),
 ])
 def test_bad_lateral_settings_raise_config_error(field: str, value, words) -> None:
     with pytest.raises(ConfigError) as info:

@@ -314,10 +314,67 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
 
 
 @njit(cache=True)
+def _rot_segment_drag(y, e, e_end, de_fine, de_max, drag_ref, sig0, sgn, e0, ef, sigf, row, h0,
+                      dh, kl, kd, ld, k_drag, rp, w, rmax, t, k1, k2, k3, k4):
+    """``_rot_segment`` with a step set by the drag: de = de_fine D / drag_ref, within
+    [de_fine, de_max] (D non-dimensional, / g0). In energy the rates scale as 1/D
+    (de/dt = V D), so a step proportional to D keeps the error per step about even: fine at
+    guidance start (D near 0.15 g) and in the thin upper atmosphere, coarse once drag is
+    high. The last step ends exactly at e_end. Same return codes."""
+    while e < e_end:
+        rho = math.exp(interp_log(row, h0, dh, (y[0] - 1.0) * rp))
+        d = kd * rho * y[3] * y[3] * k_drag
+        de = min(de_max, max(de_fine, de_fine * d / drag_ref))
+        left = e_end - e
+        last = de >= left
+        if last:
+            de = left
+        elif 1.5 * de >= left:  # no sliver of a last step: two equal ones instead
+            de = 0.5 * left
+        code = _rot_segment(y, e, e + de, 1, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld,
+                            k_drag, rp, w, rmax, t, k1, k2, k3, k4)
+        if code != 0 or last:
+            return code
+        e += de
+    return 0
+
+
+@njit(cache=True)
+def propagate_lateral(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, kl, kd, ld,
+                      k_drag, rp, w, de_fine, de_max, drag_ref, h_max, y):
+    """``propagate_rotating`` (the same equations, sign schedule and magnitude profile) with
+    the drag-scaled step of ``_rot_segment_drag`` (``drag_ref <= 0``: ``propagate_rotating``
+    at the uniform step ``de_max``): the crossrange predictions' integrator."""
+    if drag_ref <= 0.0:
+        return propagate_rotating(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, kl,
+                                  kd, ld, k_drag, rp, w, de_max, h_max, y)
+    for j in range(6):
+        y[j] = y0[j]
+    t = [0.0] * 6
+    k1 = [0.0] * 6
+    k2 = [0.0] * 6
+    k3 = [0.0] * 6
+    k4 = [0.0] * 6
+    rmax = 1.0 + h_max / rp
+    if e_rev <= e_start or e_rev >= ef:
+        s = sgn if e_rev >= ef else -sgn
+        return _rot_segment_drag(y, e_start, ef, de_fine, de_max, drag_ref, sig0, s, e0, ef,
+                                 sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w, rmax, t, k1, k2,
+                                 k3, k4)
+    code = _rot_segment_drag(y, e_start, e_rev, de_fine, de_max, drag_ref, sig0, sgn, e0, ef,
+                             sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w, rmax, t, k1, k2, k3,
+                             k4)
+    if code != 0:
+        return code
+    return _rot_segment_drag(y, e_rev, ef, de_fine, de_max, drag_ref, sig0, -sgn, e0, ef, sigf,
+                             row, h0, dh, kl, kd, ld, k_drag, rp, w, rmax, t, k1, k2, k3, k4)
+
+
+@njit(cache=True)
 def _cross_at(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w,
-              lon_t, lat_t, de_max, h_max, y):
-    code = propagate_rotating(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld,
-                              k_drag, rp, w, de_max, h_max, y)
+              lon_t, lat_t, de_fine, de_max, drag_ref, h_max, y):
+    code = propagate_lateral(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld,
+                             k_drag, rp, w, de_fine, de_max, drag_ref, h_max, y)
     if code == 1:
         return math.nan
     _, x = target_components(y, lon_t, lat_t)
@@ -327,7 +384,7 @@ def _cross_at(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld, k_
 @njit(cache=True)
 def lateral_batch(idx, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, ld, k_drag, rp,
                   w, lon_t, lat_t, de_max, h_max, hold, iters, out_rev, out_hold, out_erev,
-                  out_npred):
+                  out_npred, de_fine=0.005, drag_ref=0.0):
     """Predicted final crossrange for the cases in ``idx`` (rotating model, the FNPEG
     magnitude profile through (e0, sig0) and (ef, sigf)), in rad of central angle, + right of
     the target's line at ef (``target_components``).
@@ -338,8 +395,9 @@ def lateral_batch(idx, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, l
     regula falsi) steps on the bracket [e, ef]; +inf where reversing now and never reversing
     do not bracket zero (no single reversal can null it). Outputs not asked for are left
     untouched.
-    Every prediction integrates the same equations, steps and density row as the
-    longitudinal solve (``predict_rotating``).
+    Every prediction integrates the same equations and density row as the longitudinal
+    solve (``predict_rotating``); the step is ``de_max`` throughout (``drag_ref <= 0``) or
+    the drag-scaled step between ``de_fine`` and ``de_max`` (``propagate_lateral``).
     """
     y = [0.0] * 6
     for jj in range(idx.shape[0]):
@@ -347,12 +405,14 @@ def lateral_batch(idx, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, l
         row = logtab[i]
         yi = y0[i]
         xr = _cross_at(sig0[i], e0[i], sgn[i], e[i], yi, e[i], ef, sigf, row, h0, dh, kl[i],
-                       kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, y)
+                       kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine, de_max, drag_ref, h_max,
+                       y)
         out_rev[i] = xr
         npred = 1
         if hold or iters > 0:
             xh = _cross_at(sig0[i], e0[i], sgn[i], ef + 1.0, yi, e[i], ef, sigf, row, h0, dh,
-                           kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, y)
+                           kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine, de_max,
+                           drag_ref, h_max, y)
             npred += 1
             out_hold[i] = xh
         if iters > 0:
@@ -363,8 +423,8 @@ def lateral_batch(idx, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, l
                 for _ in range(iters):
                     c = (a * fb - b * fa) / (fb - fa)
                     fc = _cross_at(sig0[i], e0[i], sgn[i], c, yi, e[i], ef, sigf, row, h0, dh,
-                                   kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max,
-                                   h_max, y)
+                                   kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine,
+                                   de_max, drag_ref, h_max, y)
                     npred += 1
                     if not (fc == fc):
                         break

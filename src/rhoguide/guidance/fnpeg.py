@@ -19,6 +19,7 @@ import numpy as np
 from rhoguide.constants import (
     ACTIVATION_LOAD,
     DEG,
+    G0_MARS,
     OMEGA_MARS,
     R_MARS,
     TIME_SCALE,
@@ -40,7 +41,8 @@ PREDICTIVE_MAX_REVERSALS = 3
 ADDED_FIELDS = ("lateral", "max_reversals", "lateral_margin", "lateral_bias",
                 "lateral_bias_last", "lateral_iterations", "lateral_skip",
                 "predictive_reversal_cutoff",
-                "predictive_freeze_fraction", "predictive_sigma_final")
+                "predictive_freeze_fraction", "predictive_sigma_final",
+                "lateral_energy_step", "lateral_step_drag")
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,15 @@ class GuidanceConfig:
             ``reversal_cutoff``, ``freeze_fraction`` and ``sigma_final`` of the predictive
             mode (measured in docs/results.md: no cut-off, the same 2 % freeze, 90 deg final
             bank).
+        lateral_energy_step: predictive mode: largest RK4 step in FNPEG energy of the
+            crossrange predictions (X_rev, X_hold), coarser than ``energy_step`` to keep the
+            channel's cost down.
+        lateral_step_drag: predictive mode: the crossrange predictions step
+            ``energy_step * D / lateral_step_drag`` with D the predicted drag [m/s^2], within
+            [``energy_step``, ``lateral_energy_step``] (in energy the rates scale as 1/D);
+            0: the uniform ``lateral_energy_step``. The defaults (0.02, 4 m/s^2) keep the
+            predicted crossrange within 25 m of the uniform 0.005 step at guidance start,
+            where the uniform 0.02 is off by up to 1.4 km (docs/results.md, "Cost").
     """
 
     sigma_final: float = 70.0 * DEG
@@ -129,6 +140,8 @@ class GuidanceConfig:
     predictive_reversal_cutoff: float = 0.0
     predictive_freeze_fraction: float = 0.02
     predictive_sigma_final: float = 90.0 * DEG
+    lateral_energy_step: float = 0.02
+    lateral_step_drag: float = 4.0
 
     @property
     def kernel_tolerance(self) -> float:
@@ -144,6 +157,8 @@ class GuidanceConfig:
         check_range("guidance.tolerance", self.tolerance, 1e-15, 1e-1)
         check_range("guidance.max_iterations", self.max_iterations, 1, 100)
         check_range("guidance.energy_step", self.energy_step, 1e-5, 0.1)
+        check_range("guidance.lateral_energy_step", self.lateral_energy_step, 1e-5, 0.1)
+        check_range("guidance.lateral_step_drag", self.lateral_step_drag, 0.0, 1000.0, "m/s^2")
         check_range("guidance.freeze_fraction", self.freeze_fraction, 0.0, 0.5)
         if self.stop_rule not in ("miss", "paper"):
             raise ConfigError(f"guidance.stop_rule = {self.stop_rule!r}: allowed 'miss', 'paper'")
@@ -321,14 +336,26 @@ class FNPEG:
         # far from a reversal the crossrange predictions may be skipped (``lateral_skip``)
         waiting = cand & (self._skip > 0)
         self._skip[waiting] -= 1
-        lidx = np.flatnonzero(cand & ~waiting)
+        # no prediction where no reversal can follow (the limit reached, or inside the
+        # cut-off, which only comes closer), unless the planned reversal is asked for
+        lidx = np.flatnonzero(cand & ~waiting & (allowed | (c.lateral_iterations > 0)))
         if lidx.size == 0:
             return flip
+        last = self.reversals[lidx] >= c.active_max_reversals - 1
+        # the hold prediction feeds the bias margin only (and the planned reversal): the last
+        # allowed reversal does not need it when its margin is scaled to zero
+        need_hold = np.full(lidx.size, c.lateral_iterations > 0)
+        if c.lateral_bias > 0:
+            need_hold |= ~last | (c.lateral_bias_last > 0)
         npred = np.zeros(n, dtype=np.int64)
-        lateral_batch(lidx.astype(np.int64), self.sigma0, e0, self.sign, y0, e, self._ef,
-                      c.active_sigma_final, *kd_args, 1 if c.lateral_bias > 0 else 0,
-                      c.lateral_iterations, self.cross_reverse,
-                      self.cross_hold, self.reversal_energy, npred)
+        lat_args = kd_args[:11] + (c.lateral_energy_step,) + kd_args[12:]
+        step_args = (c.energy_step, c.lateral_step_drag / G0_MARS)
+        for group, hold in ((lidx[need_hold], 1), (lidx[~need_hold], 0)):
+            if group.size:
+                lateral_batch(group.astype(np.int64), self.sigma0, e0, self.sign, y0, e,
+                              self._ef, c.active_sigma_final, *lat_args, hold,
+                              c.lateral_iterations, self.cross_reverse, self.cross_hold,
+                              self.reversal_energy, npred, *step_args)
         self.predictions[lidx] += npred[lidx]
         first = lidx[self.calls[lidx] == 0]
         self.first_cross_hold[first] = self.cross_hold[first]
@@ -338,7 +365,6 @@ class FNPEG:
         s = self.sign[lidx]
         step = np.where(np.isfinite(prev), (x - prev) / dk, 0.0)  # change per guidance call
         nxt = x + step
-        last = self.reversals[lidx] >= c.active_max_reversals - 1
         margin = np.full(lidx.size, c.lateral_margin / R_MARS)
         if c.lateral_bias > 0:
             turn = 0.5 * np.abs(x - self.cross_hold[lidx])
