@@ -95,6 +95,12 @@ def test_export_round_trip_atomic_and_refusals(pt_arrays, tmp_path):
     del state["spread_q95"]
     with pytest.raises(ConfigError, match="lack spread_q95"):
         ModelArrays(pt_arrays.config, state)
+    # an archive that lost an array names the file and the array
+    with np.load(out) as z:
+        kept = {k: z[k] for k in z.files if k != "state/spread_q95"}
+    np.savez(tmp_path / "lost.npz", **kept)
+    with pytest.raises(ConfigError, match="lost.npz: model arrays lack spread_q95"):
+        load_npz(tmp_path / "lost.npz")
 
 
 def test_non_json_metadata_is_named_not_fatal(pt_arrays, tmp_path):

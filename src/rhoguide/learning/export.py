@@ -174,7 +174,10 @@ def load_npz(path: str | os.PathLike[str]) -> ModelArrays:
         config = ModelConfig(**doc["model_config"])
     except (KeyError, TypeError) as exc:
         raise ConfigError(f"{p}: a damaged model_config ({exc})") from None
-    return ModelArrays(config, state, dict(doc.get("meta", {})))
+    try:
+        return ModelArrays(config, state, dict(doc.get("meta", {})))
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
 
 
 def is_npz(path: str | os.PathLike[str]) -> bool:
