@@ -22,9 +22,11 @@ _MISSION: dict[str, tuple[str, str, str]] = {
     "entry_speed": ("entry_speed", "mps", "Mars-relative entry speed"),
     "entry_flight_path_angle": ("entry_flight_path_angle", "deg",
                                 "entry flight-path angle (< 0: descending), or \"auto\": trim "
-                                "at run time (rhoguide trim --config FILE writes it here)"),
+                                "at run time\n`rhoguide trim --config FILE` writes the trimmed "
+                                "value here"),
     "entry_heading": ("entry_heading", "deg", "entry heading clockwise from north, or "
-                      "\"auto\": the great-circle azimuth to the target"),
+                      "\"auto\":\nthe great-circle azimuth from the entry point to the "
+                      "target"),
     "target_latitude": ("target_latitude", "deg", "target latitude"),
     "target_longitude": ("target_longitude", "deg", "target longitude"),
     "target_altitude": ("target_altitude", "km", "altitude of the end condition"),
@@ -42,10 +44,12 @@ _GUIDANCE_UNITS: dict[str, str] = {
     "reversal_cutoff": "km", "activation_load": "mps2", "initial_bank": "deg",
     "ceiling": "km", "lateral_margin": "km", "predictive_reversal_cutoff": "km",
     "predictive_sigma_final": "deg"}
-_ATMOSPHERE = {"flight": "truth atmosphere of `fly`: exponential | mars (nominal) | gram:PATH",
-               "dispersions": "truth dispersions of `campaign` (and the nominal atmosphere "
-                              "that `trim` trims on): paper | nominal | gram:PATH | "
-                              "uniform:... | mix:A|B"}
+_ATMOSPHERE = {"flight": "truth atmosphere of `fly`: exponential | mars | gram:PATH; mars is "
+                         "the nominal\natmosphere of `dispersions` below, with --seed S --case "
+                         "I campaign case I of seed S",
+               "dispersions": "truth atmosphere dispersions of `campaign`, and the nominal "
+                              "atmosphere that `trim` trims on:\npaper | nominal | gram:PATH | "
+                              "uniform:... | mix:A|B (as --dispersions takes them)"}
 #: [dispersions]: key -> (EntryDispersions field, unit suffix)
 _DISPERSIONS: dict[str, tuple[str, str]] = {
     "flight_path_angle_deg": ("flight_path_angle", "deg"), "speed_mps": ("speed", "mps"),

@@ -42,7 +42,7 @@ def _render(cfg: MissionConfig, comments: bool) -> str:
     def emit(key: str, value: Any, note: str, unit: str) -> None:
         u = _UNITS[unit][1]
         if comments:
-            lines.append(f"# {note}" + (f" [{u}]" if u else ""))
+            lines.extend(f"# {part}" for part in (note + (f" [{u}]" if u else "")).split("\n"))
         lines.append(f"{key} = {_fmt(value)}")
 
     lines += ["", "[mission]"]
