@@ -38,6 +38,12 @@ def _km(x: float) -> str:
     return "n/a" if not math.isfinite(x) else f"{x:.2f}"
 
 
+def _km3(x: float) -> str:
+    if math.isinf(x):
+        return "inf"
+    return "n/a" if not math.isfinite(x) else f"{x:.3f}"
+
+
 def _pct(x: float) -> str:
     return "n/a" if not math.isfinite(x) else f"{100.0 * x:.1f} %"
 
@@ -231,10 +237,10 @@ def group_by_estimator(keys: Sequence[str]) -> list[str]:
 def lateral_table(results: Mapping[str, xr.Dataset]) -> str:
     """Markdown table that splits the miss into its downrange and crossrange parts, one row
     per campaign: mean and 99th percentile of the miss over all cases (as
-    :func:`comparison_table`), landed/cases, the mean signed and mean absolute downrange
-    (``range_to_go_m``, + undershoot) and crossrange (``crossrange_m``, + right of the
-    target's line) over landed cases, mean bank reversals, and mean / max peak load (g).
-    This is the table that shows what the lateral channel changes (docs/guidance.md)."""
+    :func:`comparison_table`, to the metre), landed/cases, the mean signed and mean
+    absolute downrange (``range_to_go_m``, + undershoot) and crossrange (``crossrange_m``,
+    + right of the target's line) over landed cases, mean bank reversals, and mean / max
+    peak load (g): what the lateral channel changes (docs/guidance.md)."""
     header = ["Method", "lateral", "Mean (km)", "99th pct (km)", "landed / cases",
               "downrange bias / abs (km)", "crossrange bias / abs (km)", "reversals",
               "peak load mean / max (g)"]
@@ -262,7 +268,7 @@ def lateral_table(results: Mapping[str, xr.Dataset]) -> str:
         else:
             load_cell = "n/a"
         base = key[: -len(PREDICTIVE_SUFFIX)] if key.endswith(PREDICTIVE_SUFFIX) else key
-        cells = [method_label(base), lateral_mode(ds), _km(s.mean_km), _km(s.p99_km),
+        cells = [method_label(base), lateral_mode(ds), _km3(s.mean_km), _km3(s.p99_km),
                  f"{s.completed} / {s.cases}", pair(ds, "range_to_go_m", mask),
                  pair(ds, "crossrange_m", mask), rev, load_cell]
         lines.append("| " + " | ".join(cells) + " |")
