@@ -130,11 +130,12 @@ def test_simulate_flies_the_truth_vehicle_and_guidance_keeps_the_nominal(monkeyp
     assert res.miss[0] == base.miss[0] and res.miss[1] != base.miss[1]
 
 
-def test_campaign_from_a_file_stores_the_flown_inputs_and_is_the_same_in_processes(
+def test_campaign_from_a_file_stores_the_flown_inputs_and_is_the_same_everywhere(
         tmp_path: Path) -> None:
     """A small campaign with every entry and vehicle dispersion of
     examples/dispersed_mission.toml: cases.nc holds what each case flew (nominal + its
-    drawn offsets, with units), serial and two worker processes give identical numbers."""
+    drawn offsets, with units); serial, two local worker processes and a Dask local cluster
+    give identical numbers."""
     import rhoguide
     from rhoguide.campaign.entry import ENTRY_VARIABLES
     from rhoguide.missionfile import load_config
@@ -145,6 +146,8 @@ def test_campaign_from_a_file_stores_the_flown_inputs_and_is_the_same_in_process
                                out=tmp_path / "serial")
     local = rhoguide.campaign(estimator="oracle", cases=4, chunk_size=2, seed=3,
                               config=cfg, workers=2, out=tmp_path / "local")
+    dask = rhoguide.campaign(estimator="oracle", cases=4, chunk_size=2, seed=3,
+                             config=cfg, workers=2, backend="dask", out=tmp_path / "dask")
     ds = serial.cases
     spec = parse_dispersions(cfg.dispersions)
     for i in range(4):
@@ -155,11 +158,13 @@ def test_campaign_from_a_file_stores_the_flown_inputs_and_is_the_same_in_process
         assert ds["entry_flight_path_angle_rad"].values[i] == m.entry_flight_path_angle
         assert ds["ballistic_coefficient_kg_m2"].values[i] == v.ballistic_coefficient
         assert ds["lift_to_drag"].values[i] == v.lift_to_drag
-    for name, _, units, _ in ENTRY_VARIABLES:
-        assert ds[name].attrs["units"] == units
-        np.testing.assert_array_equal(ds[name].values, local.cases[name].values)
-    for name in ("miss_m", "range_to_go_m", "crossrange_m", "peak_load_g", "status"):
-        np.testing.assert_array_equal(ds[name].values, local.cases[name].values, err_msg=name)
+    for other in (local, dask):
+        for name, _, units, _ in ENTRY_VARIABLES:
+            assert ds[name].attrs["units"] == units
+            np.testing.assert_array_equal(ds[name].values, other.cases[name].values)
+        for name in ("miss_m", "range_to_go_m", "crossrange_m", "peak_load_g", "status"):
+            np.testing.assert_array_equal(ds[name].values, other.cases[name].values,
+                                          err_msg=name)
     assert (ds["status"].values == 0).all()
     assert np.ptp(ds["entry_speed_mps"].values) > 0.0  # the inputs really vary per case
     stored = json.loads((tmp_path / "serial" / "config.json").read_text())
