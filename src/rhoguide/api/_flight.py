@@ -47,6 +47,9 @@ class Flight:
     described: dict[str, Any]
     noise: bool = False
     deploy_box: DeployBox | None = None
+    #: the mission file the flight was configured from, if any (its dispersions are kept in
+    #: :meth:`mission_config`)
+    mission_file: MissionConfig | None = None
     _trajectory: Any = field(default=None, repr=False)
 
     @property
@@ -141,14 +144,18 @@ class Flight:
     def mission_config(self) -> MissionConfig:
         """What was flown as a mission file's content (``config.toml`` beside a saved
         flight; its ``[atmosphere] flight`` is the atmosphere's name where it has one)."""
+        from dataclasses import replace
+
         from rhoguide.missionfile import MissionConfig
 
         d = self.described
         flight = (f"gram:{d['path']}" if d.get("atmosphere") == "gram" else
                   str(d.get("atmosphere")) if d.get("atmosphere") in ("exponential", "mars")
                   else "mars")
-        return MissionConfig(self.mission, self.vehicle, self.guidance,
-                             atmosphere=flight)
+        if self.mission_file is not None:
+            return replace(self.mission_file, mission=self.mission, vehicle=self.vehicle,
+                           guidance=self.guidance, atmosphere=flight, gamma0_auto=False)
+        return MissionConfig(self.mission, self.vehicle, self.guidance, atmosphere=flight)
 
     def plot(self, path: str | os.PathLike[str] | None = None) -> Figure:
         """The flight on one Figure (``evaluation.figures.flight_figure``); written as PNG
@@ -297,4 +304,5 @@ def fly(
     res = simulate(mission, vehicle, guidance, [truth], est,
                    noise=NoiseModel() if noise else None, noise_seeds=[noise_seed], record=True,
                    entry_states=states, vehicles=vehicles)
-    return Flight(res, mission, vehicle, guidance, truth, name, described, bool(noise), box)
+    return Flight(res, mission, vehicle, guidance, truth, name, described, bool(noise), box,
+                  file)
