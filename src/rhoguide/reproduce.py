@@ -29,6 +29,7 @@ import numpy as np
 import xarray as xr
 
 from rhoguide._io import write_json_atomic
+from rhoguide.campaign.executors import keep_workers
 from rhoguide.campaign.runner import CampaignConfig, nominal_truth, run_campaign, truth_site
 from rhoguide.errors import ConfigError
 from rhoguide.learning.curriculum import CurriculumConfig, run_curriculum
@@ -170,7 +171,8 @@ def reproduce(
             return
         log(f"reproduce: stage {name}")
         t0 = time.perf_counter()
-        fn()
+        with keep_workers():  # one set of local workers flies every campaign of the stage
+            fn()
         stages[name] = time.perf_counter() - t0
         write_json_atomic(state_path, state)
 

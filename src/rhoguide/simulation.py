@@ -21,8 +21,8 @@ import numpy as np
 from rhoguide.atmosphere.base import AtmosphereTable
 from rhoguide.constants import G_EARTH, R_MARS
 from rhoguide.dynamics import eom
-from rhoguide.dynamics.eom import propagate, sensed_acceleration
-from rhoguide.dynamics.shock import stagnation_pressure
+from rhoguide.dynamics.eom import propagate
+from rhoguide.dynamics.measure import measure_rows
 from rhoguide.errors import ConfigError, check_range
 from rhoguide.estimators.base import Estimator, EstimatorContext
 from rhoguide.frames import cartesian_to_spherical, great_circle
@@ -133,58 +133,29 @@ def measure(x: np.ndarray, bank: np.ndarray, logrho: np.ndarray, logp: np.ndarra
             sound: np.ndarray, h0: float, dh: float, vehicle: Vehicle,
             aero: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The noiseless measurement rows (N, 10) of Mars-fixed states x (N, 6); ``aero``: the
-    per-row truth (ballistic coefficient [kg/m^2], L/D) where they differ from ``vehicle``."""
-    sph = cartesian_to_spherical(x)
-    h = sph[:, 0] - R_MARS
-    rho = np.exp(_row_interp(logrho, h0, dh, h))
-    p = np.exp(_row_interp(logp, h0, dh, h))
-    a = _row_interp(sound, h0, dh, h)
-    if aero is None:
-        acc = sensed_acceleration(x, bank, rho, vehicle.ballistic_coefficient,
-                                  vehicle.lift_to_drag)
-    else:  # per-row coefficients: L/D as a column so that it scales each row's lift
-        acc = sensed_acceleration(x, bank, rho, aero[0], aero[1][:, None])  # type: ignore[arg-type]
-    p02 = stagnation_pressure(p, sph[:, 3] / a)
-    return np.concatenate([sph, acc, np.log10(p02)[:, None]], axis=1)
+    per-row truth (ballistic coefficient [kg/m^2], L/D) where they differ from ``vehicle``.
+    One numba pass (``dynamics.measure.measure_rows``, what the closed loop calls)."""
+    x = np.ascontiguousarray(x, dtype=float)
+    out = np.empty((x.shape[0], N_FEATURES))
+    beta, ld = ((vehicle.ballistic_coefficient, vehicle.lift_to_drag) if aero is None
+                else aero)
+    measure_rows(x, np.ascontiguousarray(bank, dtype=float), np.arange(x.shape[0]),
+                 np.ascontiguousarray(logrho), np.ascontiguousarray(logp),
+                 np.ascontiguousarray(sound), h0, dh, beta, ld, out)
+    return out
 
 
 def _truth_aero(vehicles: Sequence[Vehicle] | None, n: int
-                ) -> tuple[tuple[np.ndarray, np.ndarray] | None,
-                           list[tuple[float, float, np.ndarray]] | None]:
-    """Per-case (ballistic coefficient, L/D) arrays and the groups of cases that share them
-    (``(beta, L/D, indices)``), or (None, None) without per-case vehicles."""
+                ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per-case (ballistic coefficient [kg/m^2], L/D) arrays, or None without per-case
+    vehicles (the numba kernels take one value per case, so every case flies in one call)."""
     if vehicles is None:
-        return None, None
+        return None
     if len(vehicles) != n:
         raise ConfigError(f"vehicles holds {len(vehicles)} vehicles for {n} cases")
     beta = np.array([float(v.ballistic_coefficient) for v in vehicles])
     ld = np.array([float(v.lift_to_drag) for v in vehicles])
-    groups: dict[tuple[float, float], list[int]] = {}
-    for i, key in enumerate(zip(beta.tolist(), ld.tolist(), strict=True)):
-        groups.setdefault(key, []).append(i)
-    return (beta, ld), [(b, q, np.array(idx)) for (b, q), idx in groups.items()]
-
-
-def _propagate_groups(groups: list[tuple[float, float, np.ndarray]], x: np.ndarray,
-                      bank: np.ndarray, status: np.ndarray, logrho: np.ndarray, h0: float,
-                      dh: float, settings: SimulationSettings, nsub: int, ef: float,
-                      peak: np.ndarray, t: float, t_final: np.ndarray,
-                      heating: eom.HeatingRecord) -> None:
-    """``propagate`` once per group of cases that share a truth vehicle (the kernel takes one
-    ballistic coefficient and L/D), writing each group's state back in place."""
-    for beta, ld, idx in groups:
-        idx = idx[status[idx] == eom.RUNNING]
-        if idx.size == 0:
-            continue
-        xs, st, pk, tf = x[idx], status[idx], peak[idx], t_final[idx]
-        sub = eom.HeatingRecord(heating.nose_radius, heating.peak_heat_rate[idx],
-                                heating.heat_load[idx], heating.peak_dynamic_pressure[idx])
-        propagate(xs, bank[idx], st, logrho[idx], h0, dh, beta, ld, settings.dt, nsub, ef,
-                  settings.floor, settings.ceiling, pk, t, tf, settings.max_time, sub)
-        x[idx], status[idx], peak[idx], t_final[idx] = xs, st, pk, tf
-        heating.peak_heat_rate[idx] = sub.peak_heat_rate
-        heating.heat_load[idx] = sub.heat_load
-        heating.peak_dynamic_pressure[idx] = sub.peak_dynamic_pressure
+    return beta, ld
 
 
 def target_plane(mission: Mission, lon: np.ndarray, lat: np.ndarray):
@@ -229,10 +200,16 @@ def simulate(
     sound = np.stack([t.sound_speed for t in truth])
     h0, dh = grid.start, grid.step
 
-    rngs = None
+    nsub = int(round(settings.guidance_period / settings.dt))
+    steps = int(np.ceil(settings.max_time / settings.guidance_period)) + 1
+    draws = None
     if noise is not None:
+        # case i's noise stream drawn in one block: row k is what the k-th per-step
+        # ``noise.apply`` draw of 10 gave (the same values: tests/test_speed_loop.py)
         seeds = noise_seeds if noise_seeds is not None else range(n)
-        rngs = [np.random.default_rng(int(s)) for s in seeds]
+        draws = np.stack([np.random.default_rng(int(s)).standard_normal((steps, N_FEATURES))
+                          for s in seeds], axis=1)  # (steps, N, 10)
+        sigmas = noise.sigmas()
 
     fnpeg = FNPEG(mission, vehicle, guidance)
     fnpeg.reset(n)
@@ -245,7 +222,9 @@ def simulate(
         x = np.array(entry_states, dtype=float)
         if x.shape != (n, 6):
             raise ConfigError(f"entry_states has shape {x.shape}; expected ({n}, 6)")
-    aero, groups = _truth_aero(vehicles, n)
+    aero = _truth_aero(vehicles, n)
+    beta, ld = ((vehicle.ballistic_coefficient, vehicle.lift_to_drag) if aero is None
+                else aero)
     status = np.full(n, eom.RUNNING, dtype=np.int64)
     peak = np.zeros(n)
     heating = eom.HeatingRecord.zeros(n, vehicle.nose_radius)
@@ -253,8 +232,6 @@ def simulate(
     guiding = np.zeros(n, dtype=bool)
     guidance_start = np.full(n, -1, dtype=np.int64)
     length = np.zeros(n, dtype=np.int64)
-    nsub = int(round(settings.guidance_period / settings.dt))
-    steps = int(np.ceil(settings.max_time / settings.guidance_period)) + 1
     ef = mission.final_energy
 
     rec = {}
@@ -272,14 +249,11 @@ def simulate(
             break
         ridx = np.flatnonzero(running)
         meas = np.full((n, N_FEATURES), np.nan)
-        meas[ridx] = measure(x[ridx], fnpeg.bank[ridx], logrho[ridx], logp[ridx], sound[ridx],
-                             h0, dh, vehicle,
-                             None if aero is None else (aero[0][ridx], aero[1][ridx]))
+        measure_rows(x, fnpeg.bank, ridx, logrho, logp, sound, h0, dh, beta, ld, meas)
         seen = meas
-        if rngs is not None:
+        if draws is not None:  # NoiseModel.apply (x + z sigmas) with the block's z
             seen = meas.copy()
-            for i in ridx:
-                seen[i] = noise.apply(meas[i], rngs[i])
+            seen[ridx] = meas[ridx] + draws[k, ridx] * sigmas
         estimator.update(seen, running)
         load = np.linalg.norm(seen[:, 6:9], axis=1)  # the sensed load, as the estimators see it
         newly = running & ~guiding & (load >= guidance.activation_load)
@@ -306,13 +280,8 @@ def simulate(
                 rec["density_onboard"][cidx, k] = np.exp(_row_interp(
                     np.asarray(od.log_density)[cidx], g.start, g.step, meas[cidx, 0] - R_MARS))
         length[ridx] = k + 1
-        if groups is None:
-            propagate(x, fnpeg.bank, status, logrho, h0, dh, vehicle.ballistic_coefficient,
-                      vehicle.lift_to_drag, settings.dt, nsub, ef, settings.floor,
-                      settings.ceiling, peak, t, t_final, settings.max_time, heating)
-        else:
-            _propagate_groups(groups, x, fnpeg.bank, status, logrho, h0, dh, settings, nsub, ef,
-                              peak, t, t_final, heating)
+        propagate(x, fnpeg.bank, status, logrho, h0, dh, beta, ld, settings.dt, nsub, ef,
+                  settings.floor, settings.ceiling, peak, t, t_final, settings.max_time, heating)
         t += settings.guidance_period
 
     status[status == eom.RUNNING] = eom.TIMEOUT

@@ -5,6 +5,11 @@ for every task and hands each result to ``on_result(task, ds)`` *in the driver* 
 arrives (as completed), so the driver writes each shard as it finishes. Results never depend on
 the backend or the number of workers: the work split is fixed by the tasks.
 
+The local backend (``_local``) starts its worker processes and, while they import, flies
+chunks in a thread of the driver, so the first chunk is done after one chunk's time;
+``keep_workers()`` keeps the processes for every campaign run inside it (a curriculum, a
+reproduction).
+
 Worker processes run single-threaded numerical libraries (``NUMBA_NUM_THREADS``,
 ``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``, ``OPENBLAS_NUM_THREADS`` = 1, torch and numba set to one
 thread), so K workers use K cores. Local processes use the ``spawn`` start method, which is
@@ -25,12 +30,13 @@ import multiprocessing as mp
 import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from typing import Any, Literal, Protocol
 
 import xarray as xr
 
+from rhoguide.campaign import _local
 from rhoguide.errors import ConfigError
 
 __all__ = [
@@ -39,11 +45,13 @@ __all__ = [
     "ChunkFailed",
     "ChunkTaskLike",
     "execute",
+    "keep_workers",
     "validate_scheduler_address",
 ]
 
 Backend = Literal["serial", "local", "dask"]
 BACKENDS: tuple[str, ...] = ("local", "dask", "serial")
+keep_workers = _local.keep_workers
 _THREAD_ENV = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
                "OPENBLAS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 
@@ -102,13 +110,25 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="rhoguide-parent-watchdog", daemon=True).start()
 
 
-def _init_local_worker(driver_pid: int) -> None:
-    """Initializer of a local pool worker: exit with the driver, single-threaded numerics.
+def _init_local_worker(driver_pid: int, warm: str | None = None, ready: Any = None) -> None:
+    """Initializer of a local pool worker: exit with the driver, single-threaded numerics,
+    import module ``warm`` (the chunk function's) and the simulator, then report the pid on
+    queue ``ready`` (``_local``: the driver hands it work from then on).
 
     (Not for Dask workers: a nanny may start them from a short-lived thread, whose exit
     would fire PR_SET_PDEATHSIG; Dask's nanny supervises its workers itself.)"""
+    import importlib
+
     _die_with_parent(driver_pid)
     _init_worker()
+    for name in (warm, "rhoguide.simulation"):
+        if name:
+            try:
+                importlib.import_module(name)
+            except ImportError:  # the task's own unpickling reports it, with its chunk
+                pass
+    if ready is not None:
+        _local.report_ready(ready)
 
 
 def _init_worker() -> None:
@@ -331,42 +351,34 @@ def _mp_context() -> mp.context.BaseContext:
     return mp.get_context("spawn")
 
 
+def _start_pool(workers: int, warm: str | None = None) -> tuple[ProcessPoolExecutor, Any]:
+    """A spawn pool of ``workers`` processes, started now (one :func:`_local.spawn` each)
+    with the single-threaded environment, and the queue on which each reports its pid once
+    it has imported module ``warm`` and the simulator."""
+    saved = _set_thread_env()
+    try:
+        ctx = _mp_context()
+        ready = ctx.Queue()
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                   initializer=_init_local_worker,
+                                   initargs=(os.getpid(), warm, ready))
+        for _ in range(workers):
+            pool.submit(_local.spawn)
+        return pool, ready
+    finally:
+        _restore_env(saved)
+
+
+def _failed(task: Any, exc: BaseException) -> ChunkFailed:
+    return ChunkFailed(f"chunk {task.chunk} failed: {type(exc).__name__}: {exc}")
+
+
 def _run_local(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset],
                handle: Callable[[Any, xr.Dataset], None], workers: int,
                stop: _Interrupt) -> None:
-    # Workers start lazily on submit and inherit the environment then (spawn).
-    saved = _set_thread_env()
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
-                               mp_context=_mp_context(), initializer=_init_local_worker,
-                               initargs=(os.getpid(),))
-    clean = False
-    try:
-        pending: dict[Future[xr.Dataset], Any] = {pool.submit(fn, t): t for t in tasks}
-        _restore_env(saved)
-        while pending:
-            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            stop.check()
-            for fut in sorted(done, key=lambda f: pending[f].chunk):
-                task = pending.pop(fut)
-                try:
-                    ds = fut.result()
-                except Exception as exc:
-                    raise ChunkFailed(
-                        f"chunk {task.chunk} failed: {type(exc).__name__}: {exc}"
-                    ) from exc
-                handle(task, ds)
-        clean = True
-    finally:
-        # On error or Ctrl-C: drop queued work and stop the workers (their running chunks are
-        # lost; finished shards are already on disk).
-        if not clean:
-            procs = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=clean, cancel_futures=not clean)
-        if not clean:
-            for p in procs:
-                if p.is_alive():
-                    p.terminate()
-        _restore_env(saved)
+    warm = getattr(fn, "__module__", None)
+    _local.run_local(tasks, fn, handle, workers, stop,
+                     lambda n: _start_pool(n, warm if warm != "__main__" else None), _failed)
 
 
 def _run_dask(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset],

@@ -121,10 +121,11 @@ def _heating(x, row, h0, dh, rp, kq):
 
 @njit(cache=True)
 def propagate_kernel(
-    x, sigma, status, logtab, h0, dh, inv2beta, ld, dt, nsub, e_final, h_floor, h_ceiling,
+    x, sigma, status, logtab, h0, dh, inv2betas, lds, dt, nsub, e_final, h_floor, h_ceiling,
     peak_load, t, t_final, t_max, mu, rp, omega, vscale2, kq, peak_heat, heat_load, peak_q,
 ):
-    """Advance every running case (status == RUNNING) by ``nsub`` RK4 steps of ``dt``.
+    """Advance every running case (status == RUNNING) by ``nsub`` RK4 steps of ``dt``; case
+    i flies 1 / (2 beta) = ``inv2betas[i]`` and L/D = ``lds[i]`` (per-case truth vehicles).
 
     Terminates a case when its energy reaches ``e_final`` (the crossing is located within the
     step by two secant refinements of the step length), below ``h_floor`` (crash), above
@@ -147,6 +148,8 @@ def propagate_kernel(
         if status[i] != RUNNING:
             continue
         row = logtab[i]
+        inv2beta = inv2betas[i]
+        ld = lds[i]
         for j in range(6):
             xc[j] = x[i, j]
         tc = t
@@ -210,18 +213,23 @@ def propagate_kernel(
 
 def propagate(
     x: np.ndarray, sigma: np.ndarray, status: np.ndarray, logtab: np.ndarray,
-    h0: float, dh: float, beta: float, lift_to_drag: float, dt: float, nsub: int,
+    h0: float, dh: float, beta: float | np.ndarray, lift_to_drag: float | np.ndarray,
+    dt: float, nsub: int,
     e_final: float, h_floor: float, h_ceiling: float, peak_load: np.ndarray, t: float,
     t_final: np.ndarray, t_max: float, heating: HeatingRecord | None = None,
 ) -> None:
     """Python front of :func:`propagate_kernel` with Mars constants filled in (in place).
 
-    ``heating``: accumulators of the heat rate, heat load and dynamic pressure (updated in
-    place; a throw-away record when None)."""
+    ``beta`` [kg/m^2] and ``lift_to_drag``: one for all cases or one per case (N,), so that
+    per-case truth vehicles fly in one call. ``heating``: accumulators of the heat rate, heat
+    load and dynamic pressure (updated in place; a throw-away record when None)."""
+    n = x.shape[0]
     if heating is None:
-        heating = HeatingRecord.zeros(x.shape[0], 1.0)
+        heating = HeatingRecord.zeros(n, 1.0)
+    inv2betas = np.broadcast_to(0.5 / np.asarray(beta, dtype=float), (n,))
+    lds = np.broadcast_to(np.asarray(lift_to_drag, dtype=float), (n,))
     propagate_kernel(
-        x, sigma, status, logtab, h0, dh, 0.5 / beta, lift_to_drag, dt, nsub, e_final,
+        x, sigma, status, logtab, h0, dh, inv2betas, lds, dt, nsub, e_final,
         h_floor, h_ceiling, peak_load, t, t_final, t_max, MU_MARS, R_MARS, OMEGA_MARS,
         G0_MARS * R_MARS, SUTTON_GRAVES_K_MARS / math.sqrt(heating.nose_radius),
         heating.peak_heat_rate, heating.heat_load, heating.peak_dynamic_pressure,

@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,9 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from rhoguide._environment import ENVIRONMENT_FILE, write_environment
 from rhoguide._io import write_json_atomic
+from rhoguide.campaign.executors import keep_workers
 from rhoguide.campaign.runner import CampaignConfig, run_campaign
 from rhoguide.learning.dataset import build_dataset, open_dataset, save_dataset
 from rhoguide.learning.train import TrainConfig, train
@@ -144,10 +147,22 @@ def run_curriculum(
     """Run (or resume) the curriculum into ``out_dir``; returns the final model's path.
 
     ``initial_campaign``: an existing exponential-model campaign directory (saved with
-    ``save_dataset``) to use as iteration 0's data instead of flying a new one.
+    ``save_dataset``) to use as iteration 0's data instead of flying a new one. Writes
+    ``environment.json`` (``rhoguide._environment``) in ``out_dir`` on every run; with the
+    local backend, one set of worker processes flies every campaign of the run
+    (``campaign.executors.keep_workers``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with keep_workers() if backend == "local" else nullcontext():
+        return _run(config, out, workers, backend, scheduler, resume, progress,
+                    initial_campaign, log)
+
+
+def _run(config: CurriculumConfig, out: Path, workers: int | None, backend: str,
+         scheduler: str | None, resume: bool, progress: bool, initial_campaign: Path | None,
+         log: Callable[[str], None]) -> CurriculumResult:
+    """The body of :func:`run_curriculum` (its local workers kept for every campaign)."""
     state_path = out / "state.json"
     cfg_dict = config.to_dict()
     if state_path.exists():
@@ -160,6 +175,7 @@ def run_curriculum(
     else:
         state = {"config": cfg_dict, "iterations": [], "converged": False, "final_model": None}
         write_json_atomic(state_path, state)
+    write_environment(out / ENVIRONMENT_FILE)
 
     def campaign(name: str, estimator: str, seed: int, options: dict[str, Any]) -> Path:
         d = out / name

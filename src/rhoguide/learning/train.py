@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import xarray as xr
 
+from rhoguide._environment import ENVIRONMENT_FILE, write_environment
 from rhoguide._io import write_json_atomic
 from rhoguide.learning.dataset import open_dataset, split
 from rhoguide.learning.measured import BASELINES
@@ -310,7 +311,8 @@ def train(
     progress: bool = True,
     init_model: DensityLSTM | None = None,
 ) -> TrainResult:
-    """Train a ``DensityLSTM``; checkpoints, ``history.json`` and ``loss.png`` go to ``out_dir``.
+    """Train a ``DensityLSTM``; checkpoints, ``history.json``, ``loss.png`` and
+    ``environment.json`` (``rhoguide._environment``, rewritten on every run) go to ``out_dir``.
 
     The data set is split with ``split(ds, n_train, n_val, rest, seed)``; the normaliser is fit
     on the training split. ``last.pt`` (weights, optimizer, scheduler, RNG states, epoch,
@@ -329,6 +331,7 @@ def train(
     last_path, best_path = out / "last.pt", out / "best.pt"
     history_path, plot_path = out / "history.json", out / "loss.png"
     _claim_folder(out, resume)
+    write_environment(out / ENVIRONMENT_FILE)  # versions, commit, command line, device
     ds = dataset if isinstance(dataset, xr.Dataset) else open_dataset(dataset)
     if init_model is not None:
         mc = init_model.config
