@@ -348,7 +348,8 @@ def test_density_positive_and_finite(
 def test_density_reference_is_the_metric_minimiser():
     """The known-parameter reference predicts the 1/rho-weighted conditional median, which
     minimises E|rho_hat/rho - 1|: no constructed estimator beats it beyond sampling error."""
-    from rhoguide.atmosphere.mars import optimal_ratio, split_deviation
+    from rhoguide.atmosphere.conditional import optimal_ratio
+    from rhoguide.atmosphere.mars import split_deviation
 
     rng = np.random.default_rng(3)
     # s(h) <= 0.17 on the 4-80 km targets of the density evaluation; u from a sample close

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from numbers import Integral
 
 
 class ConfigError(ValueError):
@@ -19,3 +20,10 @@ def check_range(field: str, value: float, low: float, high: float, unit: str = "
         u = f" {unit}" if unit else ""
         raise ConfigError(f"{field} = {value!r}{u} is outside the allowed range [{low}, {high}]{u}")
     return v
+
+
+def check_seed(seed: object, field: str = "seed") -> int:
+    """Return ``seed`` as an int if it is an integer >= 0 (not a bool), else raise ConfigError."""
+    if isinstance(seed, bool) or not isinstance(seed, Integral) or int(seed) < 0:
+        raise ConfigError(f"{field} must be an integer >= 0, got {seed!r}")
+    return int(seed)

@@ -12,16 +12,18 @@ from rhoguide.atmosphere.base import (
     hydrostatic_pressure,
     stack_density,
 )
+from rhoguide.atmosphere.conditional import (
+    conditional_density,
+    ideal_relative_error,
+    relative_error_given_variance,
+    sampled_conditional_variance,
+    sampled_ideal_relative_error,
+)
 from rhoguide.atmosphere.exponential import ExponentialAtmosphere
 from rhoguide.atmosphere.mars import (
     MarsAtmosphere,
-    conditional_density,
     dust_factor,
-    ideal_relative_error,
-    relative_error_given_variance,
     relative_sigma,
-    sampled_conditional_variance,
-    sampled_ideal_relative_error,
     split_deviation,
     wave_factor,
 )

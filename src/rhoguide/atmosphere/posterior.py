@@ -28,11 +28,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from rhoguide.atmosphere.base import CORRELATION_LENGTH, TRUTH_GRID, AltitudeGrid
+from rhoguide.atmosphere.conditional import sampled_conditional_variance
 from rhoguide.atmosphere.mars import (
     _mean_arrays,
     inverse_split_deviation,
     relative_sigma,
-    sampled_conditional_variance,
     split_deviation,
 )
 from rhoguide.errors import check_range
