@@ -12,9 +12,11 @@ which get it through ``EstimatorContext.truth``).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 
@@ -23,6 +25,7 @@ from rhoguide.constants import G_EARTH, R_MARS
 from rhoguide.dynamics import eom
 from rhoguide.dynamics.eom import propagate
 from rhoguide.dynamics.measure import measure_rows
+from rhoguide.dynamics.threads import single_blas_thread
 from rhoguide.errors import ConfigError, check_range
 from rhoguide.estimators.base import Estimator, EstimatorContext
 from rhoguide.frames import cartesian_to_spherical, great_circle
@@ -168,6 +171,19 @@ def target_plane(mission: Mission, lon: np.ndarray, lat: np.ndarray):
     return (-s * np.cos(beta - track) * R_MARS, s * np.sin(beta - track) * R_MARS, s * R_MARS)
 
 
+def _one_blas_thread(fn: Callable[..., SimulationResult]) -> Callable[..., SimulationResult]:
+    """Fly ``fn`` with one OpenBLAS thread (``dynamics.threads``: a second one only
+    spin-waits on the loop's small products)."""
+
+    @functools.wraps(fn)
+    def run(*args: Any, **kwargs: Any) -> SimulationResult:
+        with single_blas_thread():
+            return fn(*args, **kwargs)
+
+    return run
+
+
+@_one_blas_thread
 def simulate(
     mission: Mission,
     vehicle: Vehicle,

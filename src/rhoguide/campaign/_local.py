@@ -6,13 +6,16 @@ importing xarray, SciPy and numba and loading the numba cache), a thread of the 
 chunks, so the first chunk of a campaign is done after one chunk's time. Each worker reports
 to the driver once its initializer and imports have run and gets work only then; the
 driver's thread takes no new chunk once all are ready, so in steady state ``workers``
-processes use ``workers`` cores. A campaign of one chunk starts no process at all, and a
-small campaign that ends before the workers are ready is flown by the driver alone.
+processes use ``workers`` cores. A process is started only for every
+``CHUNKS_PER_STARTED_WORKER`` chunks (a small campaign is flown by the driver alone), and a
+campaign that ends before its workers are ready is flown by the driver alone too.
 
-Chunks go out lazily (one per ready worker, one to the driver's thread), so no chunk waits in
-the queue of a worker that is still starting. Which computer flies which chunk does not
-change results: a chunk is a pure function of its task (``executors`` module docstring), and
-the driver's thread computes it exactly as the ``serial`` backend does.
+Chunks go out lazily (one per ready worker and one to the driver's thread while workers
+start; two per worker once all are ready), so no chunk waits in the queue of a worker that is
+still starting, and new work goes out before finished shards are written. Which computer
+flies which chunk does not change results: a chunk is a pure function of its task
+(``executors`` module docstring), and the driver's thread computes it exactly as the
+``serial`` backend does.
 
 :func:`keep_workers` keeps the worker processes alive across the campaigns run inside it (a
 curriculum's iterations, the stages of a reproduction), so each process imports once.
@@ -116,16 +119,24 @@ def _in_thread(fn: Callable[[Any], Any], task: Any) -> Future:
     return fut
 
 
-def _pool_for(n_proc: int, n_tasks: int,
+#: A worker process is started only for every this many chunks of a campaign: a fresh worker
+#: spends ~3 s of CPU importing before it flies, about 4-6 chunks of 50 cases at 5-15 ms per
+#: case (docs/results.md, issue 14), time that the driver's thread and the other workers lose
+#: on a 2-core machine; a smaller campaign is flown by fewer workers (the driver's thread
+#: alone below this many chunks). A kept pool's ready workers cost nothing and serve any size.
+CHUNKS_PER_STARTED_WORKER = 4
+
+
+def _pool_for(n_proc: int,
               start_pool: Callable[[int], tuple[ProcessPoolExecutor, Any]]
               ) -> tuple[_Pool | None, bool]:
     """The pool a campaign uses and whether it is kept: the kept one if it is large enough,
-    a new one (kept inside :func:`keep_workers`), or none for a lone chunk."""
+    a new one (kept inside :func:`keep_workers`), or none when ``n_proc`` is 0."""
     kept = _Kept.depth > 0
     if kept and _Kept.pool is not None and _Kept.pool.size >= n_proc:
         return _Kept.pool, True
-    if not kept and n_tasks == 1:
-        return None, False  # one chunk: the driver's thread flies it, no process to start
+    if n_proc == 0:
+        return None, False  # a small campaign: the driver's thread flies it all
     if kept and _Kept.pool is not None:
         old, _Kept.pool = _Kept.pool, None
         old.stop(clean=True)
@@ -149,34 +160,46 @@ def run_local(tasks: Sequence[Any], fn: Callable[[Any], Any],
     ends with :func:`report_ready`, and returns it with the queue it reports to.
     ``stop.check()`` raises KeyboardInterrupt when a signal asked to stop; ``failed(task,
     exc)`` builds the exception raised for a chunk that raised."""
-    n_proc = min(workers, len(tasks))
     todo = deque(sorted(tasks, key=lambda t: t.chunk))
-    pool, kept = _pool_for(n_proc, len(tasks), start_pool)
+    n_proc = min(workers, len(tasks))
+    have_kept = _Kept.depth > 0 and _Kept.pool is not None and _Kept.pool.size >= n_proc
+    if not have_kept:
+        n_proc = min(n_proc, len(tasks) // CHUNKS_PER_STARTED_WORKER)
+    pool, kept = _pool_for(n_proc, start_pool)
     running: dict[Future, Any] = {}  # future -> task, the driver's thread's included
     driver: Future | None = None
+    finished: list[tuple[Future, Any]] = []
     clean = False
+
+    def hand_out() -> None:
+        nonlocal driver
+        n_ready = min(pool.poll(), n_proc) if pool is not None else 0
+        if driver is None and todo and (pool is None or n_ready < n_proc):
+            task = todo.popleft()
+            driver = _in_thread(fn, task)
+            running[driver] = task
+        # once every worker is ready, one chunk waits in the queue behind each running one,
+        # so no worker idles while the driver writes a shard
+        cap = n_ready * (2 if n_ready == n_proc else 1)
+        busy = len(running) - (driver is not None)
+        while pool is not None and todo and busy < cap:
+            task = todo.popleft()
+            running[pool.pool.submit(fn, task)] = task
+            busy += 1
+
     try:
         while todo or running:
-            n_ready = min(pool.poll(), n_proc) if pool is not None else 0
-            if driver is None and todo and (pool is None or n_ready < n_proc):
-                task = todo.popleft()
-                driver = _in_thread(fn, task)
-                running[driver] = task
-            busy = len(running) - (driver is not None)
-            while pool is not None and todo and busy < n_ready:
-                task = todo.popleft()
-                running[pool.pool.submit(fn, task)] = task
-                busy += 1
+            hand_out()
             # short waits while workers are starting, to hand them work as they come up
-            starting = pool is not None and n_ready < n_proc
+            starting = pool is not None and pool.poll() < n_proc
             done, _ = wait(running, timeout=0.05 if starting else 0.2,
                            return_when=FIRST_COMPLETED)
             stop.check()
-            for fut in sorted(done,
-                              key=lambda f: running[f].chunk):
-                task = running.pop(fut)
-                if fut is driver:
-                    driver = None
+            finished = sorted(((f, running.pop(f)) for f in done), key=lambda ft: ft[1].chunk)
+            if any(f is driver for f, _ in finished):
+                driver = None
+            hand_out()  # new work out before the shards are written
+            for fut, task in finished:
                 try:
                     result = fut.result()
                 except KeyboardInterrupt:
