@@ -334,3 +334,30 @@ def test_load_checkpoint_reads_an_export(features):
     assert meta_npz["model_config"] == meta_pt["model_config"]
     assert meta_npz["spread_calibration"] == meta_pt["spread_calibration"]
     np.testing.assert_array_equal(m_npz.predict(features), m_pt.predict(features))
+
+
+def test_onnx_of_a_plain_model(features, tmp_path):
+    """The paper's formulation (measured inputs, no baseline, no spread head): a graph of
+    three inputs and three outputs whose y is the profile itself (tolerance as above)."""
+    pytest.importorskip("onnx")
+    ort = pytest.importorskip("onnxruntime")
+    import torch
+
+    from rhoguide.learning.model import DensityLSTM, save_checkpoint
+    from rhoguide.learning.onnx_export import export_onnx
+
+    torch.manual_seed(0)
+    model = DensityLSTM(hidden=8, layers=2)
+    ds = synthetic_cases(n_case=16, n_step=40, seed=4)
+    model.fit_normalisation(ds["features"].values, ds["length"].values,
+                            np.full((16, 39), 0.3))
+    path = export_onnx(save_checkpoint(tmp_path / "plain.pt", model), tmp_path / "plain.onnx")
+    sess = ort.InferenceSession(str(path))
+    assert [i.name for i in sess.get_inputs()] == ["x", "h0", "c0"]
+    assert [o.name for o in sess.get_outputs()] == ["y", "hn", "cn"]
+    zero = np.zeros((2, features.shape[0], 8), np.float32)
+    y, _, _ = sess.run(None, {"x": features, "h0": zero, "c0": zero})
+    stepper = NumpyLSTMStepper(model, dtype=np.float64)
+    stepper.reset(features.shape[0])
+    eta = np.stack([stepper.step(features[:, t]).copy() for t in range(features.shape[1])], 1)
+    np.testing.assert_allclose(y, eta, rtol=0, atol=1e-6)
