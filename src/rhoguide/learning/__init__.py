@@ -27,6 +27,10 @@ _LAZY = {
     "TorchLSTMStepper": "inference",
     "LSTMEstimator": "estimator",
     "DEFAULT_CHECKPOINT": "estimator",
+    "ModelArrays": "export",
+    "export_npz": "export",
+    "load_npz": "export",
+    "load_model_arrays": "export",
     "evaluate_density": "evaluate",
     "DensityEvaluation": "evaluate",
 }
