@@ -238,3 +238,17 @@ def test_mission_file_example(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     out = capsys.readouterr().out
     miss = float(re.search(r"landed: miss ([0-9.]+) km", out).group(1))
     assert miss < 1.0, out
+
+
+def test_trim_bracket_option(tmp_path: Path) -> None:
+    """--bracket: validated; a bracket that misses the trim says so (two trial flights) and
+    leaves the file alone."""
+    f = tmp_path / "m.toml"
+    f.write_text(default_toml())
+    for bad, expected in (("x", "give LO..HI in deg"), ("-13..-18", "LO must be below HI"),
+                          ("-70..-13", "--bracket low = -70.0 deg is outside")):
+        res = runner.invoke(app, ["trim", "--bracket", bad])
+        assert res.exit_code == 2 and expected in res.stderr, res.output
+    res = runner.invoke(app, ["trim", "--config", str(f), "--bracket", "-14..-13"])
+    assert res.exit_code == 2 and "widen the bracket" in res.stderr, res.output
+    assert f.read_text() == default_toml()

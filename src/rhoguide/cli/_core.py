@@ -133,6 +133,7 @@ def fly(
 def trim(
     dispersions: Annotated[str | None, typer.Option(help="nominal atmosphere of: paper | nominal | gram:PATH | uniform:... (default: the --config file's [atmosphere] dispersions, else paper)")] = None,  # noqa: E501
     target_sigma0: Annotated[float, typer.Option(help="first sigma0 to aim for (deg)")] = 90.0,
+    bracket: Annotated[str, typer.Option(help="entry flight-path angles to search, LO..HI (deg, both in [-60, 0]); widen it for a mission far from the paper's")] = "-18..-13",  # noqa: E501
     config: Annotated[Path | None, typer.Option(help=CONFIG_HELP + "; the trimmed angle is written into it as [mission] entry_flight_path_angle_deg unless --no-write")] = None,  # noqa: E501
     write: Annotated[bool, typer.Option(help="with --config: write the trimmed angle into the file (only that line changes)")] = True,  # noqa: E501
     json_out: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
@@ -145,6 +146,7 @@ def trim(
     from rhoguide.guidance.trim import trim_gamma0
 
     check_range("--target-sigma0", target_sigma0, 0.0, 180.0, "deg")
+    lo_hi = _parse_bracket(bracket)
     file = load_mission_file(config)
     dispersions = dispersions or (file.dispersions if file is not None else "paper")
     mission = file.mission if file is not None else None
@@ -157,7 +159,8 @@ def trim(
 
     res = trim_gamma0(truth, mission, file.vehicle if file is not None else None,
                       file.guidance if file is not None else None,
-                      target_sigma0=target_sigma0 * DEG, report=report)
+                      target_sigma0=target_sigma0 * DEG, report=report,
+                      bracket=(lo_hi[0] * DEG, lo_hi[1] * DEG))
     out = {"gamma0_deg": res.gamma0 / DEG, "first_sigma0_deg": res.first_sigma0 / DEG,
            "miss_km": res.miss / 1e3, "dispersions": dispersions,
            "trials": [{"gamma0_deg": g / DEG, "sigma0_deg": s / DEG, "miss_km": m / 1e3}
@@ -175,6 +178,24 @@ def trim(
         if "written_to" in out:
             typer.echo(f"wrote [mission] entry_flight_path_angle_deg = "
                        f"{res.gamma0 / DEG:.4f} to {config}")
+
+
+def _parse_bracket(text: str) -> tuple[float, float]:
+    """``--bracket LO..HI`` [deg] -> (LO, HI), both in [-60, 0] deg and LO < HI."""
+    from rhoguide.errors import check_range
+
+    lo, sep, hi = text.partition("..")
+    try:
+        if not sep:
+            raise ValueError
+        a, b = float(lo), float(hi)
+    except ValueError:
+        raise ConfigError(f"--bracket = {text!r}: give LO..HI in deg, e.g. -18..-13") from None
+    check_range("--bracket low", a, -60.0, 0.0, "deg")
+    check_range("--bracket high", b, -60.0, 0.0, "deg")
+    if a >= b:
+        raise ConfigError(f"--bracket = {text!r}: LO must be below HI")
+    return a, b
 
 
 @app.command("config")
