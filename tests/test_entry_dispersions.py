@@ -166,6 +166,7 @@ def test_campaign_from_a_file_stores_the_flown_inputs_and_is_the_same_everywhere
             np.testing.assert_array_equal(ds[name].values, other.cases[name].values,
                                           err_msg=name)
     assert (ds["status"].values == 0).all()
+    assert serial.summary()["entry_dispersions"] == sorted(ENTRY_FIELDS)
     assert np.ptp(ds["entry_speed_mps"].values) > 0.0  # the inputs really vary per case
     stored = json.loads((tmp_path / "serial" / "config.json").read_text())
     assert set(stored["entry_dispersions"]) == set(ENTRY_FIELDS)

@@ -246,6 +246,8 @@ def campaign(
     described = {"gamma0_deg": config.entry_flight_path_angle / DEG, "gamma0_source": source,
                  "dispersions": spec.name, "seed": seed, "noise": bool(noise),
                  "lateral": guidance.lateral}
+    if entry.active:  # which entry-state and vehicle fields vary (their laws: config.json)
+        described["entry_dispersions"] = sorted(entry.to_dict())
 
     def summarize(ds: xr.Dataset) -> dict[str, Any]:
         return _summarize(ds, deploy_box=box).to_dict()

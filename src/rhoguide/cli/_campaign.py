@@ -177,6 +177,8 @@ def _print_table(summary: dict[str, Any], estimator: str, cases: int, name: str)
         rows.append(("deploy box", limits))
         rows.append(("landed in the deploy box / cases",
                      f"{box.get('inside')} / {summary.get('cases')}"))
+    if summary.get("entry_dispersions"):
+        rows.append(("entry and vehicle dispersions", ", ".join(summary["entry_dispersions"])))
     rows += [
         ("status (cases)", summary.get("status_counts")),
         ("gamma0 (deg)", summary.get("gamma0_deg")),
