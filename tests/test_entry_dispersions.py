@@ -185,8 +185,9 @@ def test_resume_with_another_mission_is_refused(tmp_path: Path) -> None:
              out=tmp_path / "c")
     other = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission,
                                                                  entry_speed=4050.0))
-    with pytest.raises(ConfigError, match="cannot resume: the stored config differs in "
-                                          "mission.entry_speed"):
+    with pytest.raises(ConfigError, match=r"cannot resume: the stored config differs in "
+                                          r"mission.entry_speed .* In .*dispersed_mission.toml: "
+                                          r"\[mission\] entry_speed_mps\.$"):
         campaign(estimator="oracle", cases=1, config=other, backend="serial", workers=None,
                  out=tmp_path / "c", resume=True)
     fewer = dataclasses.replace(cfg, entry_dispersions=EntryDispersions())

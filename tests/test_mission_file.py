@@ -252,3 +252,14 @@ def test_trim_bracket_option(tmp_path: Path) -> None:
     res = runner.invoke(app, ["trim", "--config", str(f), "--bracket", "-14..-13"])
     assert res.exit_code == 2 and "widen the bracket" in res.stderr, res.output
     assert f.read_text() == default_toml()
+
+
+def test_file_key_maps_stored_fields_to_keys() -> None:
+    from rhoguide.missionfile import file_key
+
+    assert file_key("mission.entry_speed") == "[mission] entry_speed_mps"
+    assert file_key("vehicle.ballistic_coefficient") == "[vehicle] ballistic_coefficient_kg_m2"
+    assert file_key("guidance.reversal_cutoff") == "[guidance] reversal_cutoff_km"
+    assert file_key("entry_dispersions.speed.sd") == "[dispersions] speed_mps"
+    assert file_key("dispersions") == "[atmosphere] dispersions"
+    assert file_key("seed") is None and file_key("mission.nothing") is None

@@ -108,6 +108,24 @@ def load_campaign(path: str | os.PathLike[str]) -> CampaignResult:
     return CampaignResult(config, ds, stored, out_dir)
 
 
+def _with_file_keys(exc: ConfigError, file: Any) -> ConfigError:
+    """A refused resume, with the mission-file keys of the differing fields when the campaign
+    was configured from a file."""
+    import re
+
+    from rhoguide.missionfile import file_key
+
+    msg = str(exc)
+    if file is None or file.source is None or not msg.startswith("cannot resume"):
+        return exc
+    fields = re.match(r"cannot resume: the stored config differs in ([^(]+) \(", msg)
+    keys = [k for f in (fields.group(1).split(", ") if fields else [])
+            if (k := file_key(f.strip())) is not None]
+    if not keys:
+        return exc
+    return ConfigError(f"{msg} In {file.source}: {', '.join(keys)}.")
+
+
 def campaign(
     estimator: Any = "oracle",
     cases: int = 20,
@@ -261,9 +279,13 @@ def campaign(
     else:
         out_dir = Path(out)
     try:
-        res = run_campaign(config, out_dir, workers=workers, backend=backend,  # type: ignore[arg-type]
-                           scheduler=scheduler, resume=resume, progress=progress,
-                           summarize=summarize, summary_extra=described)
+        try:
+            res = run_campaign(config, out_dir, workers=workers,  # type: ignore[arg-type]
+                               backend=backend, scheduler=scheduler, resume=resume,
+                               progress=progress, summarize=summarize,
+                               summary_extra=described)
+        except ConfigError as exc:
+            raise _with_file_keys(exc, file) from None
         resolved.write(out_dir / "config.toml")
         return CampaignResult(config, res.dataset, dict(res.summary),
                               None if tmp is not None else res.out_dir)

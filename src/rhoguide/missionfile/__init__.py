@@ -335,3 +335,19 @@ def write_gamma0(path: str | os.PathLike[str], gamma0: float) -> Path:
     os.chmod(tmp, file_mode())
     tmp.replace(p)
     return p
+
+
+def file_key(dotted: str) -> str | None:
+    """The mission-file key of a stored config field (``"mission.entry_speed"`` ->
+    ``"[mission] entry_speed_mps"``), or None if no key sets it."""
+    section, _, name = dotted.partition(".")
+    tables = {"mission": {n: _key(s, u) for s, (n, u, _) in _MISSION.items()},
+              "vehicle": {n: _key(s, u) for s, (n, u, _) in _VEHICLE.items()},
+              "guidance": {n: k for k, (n, _) in _guidance_keys().items()},
+              "entry_dispersions": {n: k for k, (n, _) in _DISPERSIONS.items()}}
+    if section == "dispersions" and not name:
+        return "[atmosphere] dispersions"
+    key = tables.get(section, {}).get(name.split(".")[0])
+    if key is None:
+        return None
+    return f"[{'dispersions' if section == 'entry_dispersions' else section}] {key}"
