@@ -65,14 +65,16 @@ def test_values_in_user_units_become_si_objects() -> None:
     cfg = parse_config(text)
     m = cfg.mission
     assert (m.entry_speed, m.entry_altitude) == (4100.0, 125e3)
-    assert m.target_latitude == pytest.approx(47.4 * DEG, rel=1e-15)  # one multiplication
+    # rel 1e-15 on the angles: the file layer converts with one multiplication by DEG (a few
+    # ulp at most), the same product as the reference
+    assert m.target_latitude == pytest.approx(47.4 * DEG, rel=1e-15)
     assert m.entry_heading == pytest.approx(71.5 * DEG, rel=1e-15)
     assert cfg.vehicle.ballistic_coefficient == 165.0
     assert (cfg.guidance.reversal_cutoff, cfg.guidance.lateral) == (5e3, "predictive")
     e = cfg.entry_dispersions
     assert (e.speed.kind, e.speed.low, e.speed.high) == ("uniform", -4.0, 6.0)
-    assert e.flight_path_angle.sd == pytest.approx(0.1 * DEG, rel=1e-15)
-    assert e.flight_path_angle.bounds[1] == pytest.approx(0.2 * DEG, rel=1e-15)
+    assert e.flight_path_angle.sd == pytest.approx(0.1 * DEG, rel=1e-15)  # as above
+    assert e.flight_path_angle.bounds[1] == pytest.approx(0.2 * DEG, rel=1e-15)  # sd * 2.0
 
 
 @pytest.mark.parametrize(("change", "expected"), [
@@ -169,7 +171,7 @@ def test_write_gamma0_changes_only_that_line(tmp_path: Path) -> None:
     f = tmp_path / "m.toml"
     original = edit(default_toml(), entry_speed_mps=4100.0)
     f.write_text(original)
-    write_gamma0(f, -15.5 * DEG)
+    write_gamma0(f, -15.5 * DEG)  # read back below to rel 1e-15: /DEG, round(6), *DEG
     new = f.read_text()
     changed = [(a, b) for a, b in zip(original.splitlines(), new.splitlines(), strict=True)
                if a != b]
