@@ -1,18 +1,33 @@
 """Campaign throughput: the numba lock-step simulator against a plain SciPy reference.
 
     .venv/bin/python benchmarks/bench_campaign.py [--cases 100 1000 5000] [--workers 1 2]
+        [--estimators exponential fading-memory oracle ideal lstm] [--batch 200]
+        [--campaign-estimators ...] [--reference-cases 3]
+        [--before /tmp/wt_before] [--json PATH]
 
-Prints trajectories per second for: the SciPy ``solve_ivp`` reference loop (reference.py),
-the in-process batched simulator, and full campaigns (draws, truth realisation, simulation,
-sharded storage) with 1 and 2 worker processes, and the ratios between them.
+Prints, all in one run (so that the ratios are meaningful on a shared machine):
+
+- the SciPy ``solve_ivp`` reference loop (``reference.py``), seconds per case;
+- the per-case cost of an in-process batch of ``--batch`` cases per estimator, wall and CPU
+  time (CPU time is what a loaded machine distorts least), for this checkout and, with
+  ``--before DIR``, for the code in DIR (a ``git worktree add --detach DIR COMMIT``), run in a
+  subprocess with ``PYTHONPATH=DIR/src`` in the same session;
+- whole campaigns (draws, truth realisation, simulation, sharded storage) of every estimator,
+  cases x workers (1 worker: ``serial``; more: ``local``), with the wall time, the time to
+  the first finished chunk (start-up), cases per second and the throughput ratio to the
+  reference;
+- the load average before and after (other work on the machine).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -28,55 +43,128 @@ from rhoguide.mission import Mission  # noqa: E402
 from rhoguide.simulation import simulate  # noqa: E402
 from rhoguide.vehicle import Vehicle  # noqa: E402
 
+ESTIMATORS = ("exponential", "fading-memory", "oracle", "ideal", "lstm")
+
 
 def tables(n: int, seed: int = 0):
+    """The first ``n`` truth tables of the paper's dispersions (campaign seed ``seed``)."""
     spec = DispersionSpec.paper()
     site = truth_site(Mission())
     return [truth_table(draw(spec, seed, i), spec, *site) for i in range(n)]
+
+
+def batch_costs(estimators: list[str], n: int) -> dict[str, dict[str, float]]:
+    """Seconds per case (wall and CPU) of one in-process ``simulate`` of ``n`` cases."""
+    tabs = tables(n)
+    out = {}
+    for est in estimators:
+        simulate(Mission(), Vehicle(), GuidanceConfig(), tabs[:2], make_estimator(est))  # JIT
+        w0, c0 = time.perf_counter(), time.process_time()
+        simulate(Mission(), Vehicle(), GuidanceConfig(), tabs, make_estimator(est))
+        out[est] = {"wall": (time.perf_counter() - w0) / n,
+                    "cpu": (time.process_time() - c0) / n}
+    return out
+
+
+def _before_costs(before: Path, estimators: list[str], n: int) -> dict[str, dict[str, float]]:
+    """:func:`batch_costs` of the code in worktree ``before`` (a subprocess of this script)."""
+    env = {**os.environ, "PYTHONPATH": str(before / "src")}
+    r = subprocess.run([sys.executable, __file__, "--batch-only", "--batch", str(n),
+                        "--estimators", *estimators], env=env, capture_output=True, text=True,
+                       check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def timed_campaign(est: str, n: int, workers: int) -> tuple[float, float]:
+    """Wall time of a campaign and the time until its first shard was on disk [s]."""
+    with tempfile.TemporaryDirectory() as d:
+        cfg = CampaignConfig(estimator=est, cases=n, seed=1)
+        first: list[float] = []
+        stop = threading.Event()
+        t0 = time.perf_counter()
+
+        def watch() -> None:
+            shards = Path(d) / "shards"
+            while not stop.is_set():
+                if shards.is_dir() and any(shards.glob("*.nc")):
+                    first.append(time.perf_counter() - t0)
+                    return
+                time.sleep(0.005)
+
+        th = threading.Thread(target=watch, daemon=True)
+        th.start()
+        run_campaign(cfg, d, workers=workers, backend="local" if workers > 1 else "serial",
+                     progress=False)
+        wall = time.perf_counter() - t0
+        stop.set()
+        th.join()
+    return wall, (first[0] if first else wall)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cases", type=int, nargs="+", default=[100, 1000, 5000])
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--estimators", nargs="+", default=["oracle", "exponential",
-                                                         "fading-memory"])
+    ap.add_argument("--estimators", nargs="+", default=list(ESTIMATORS))
+    ap.add_argument("--campaign-estimators", nargs="+", default=None,
+                    help="estimators of the campaign table (default: --estimators)")
+    ap.add_argument("--batch", type=int, default=200, help="cases of the in-process batch")
     ap.add_argument("--reference-cases", type=int, default=3)
+    ap.add_argument("--before", type=Path, default=None,
+                    help="a worktree of the code to compare the in-process batch with")
+    ap.add_argument("--skip-campaigns", action="store_true")
+    ap.add_argument("--batch-only", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
-    out: dict = {}
+    if a.batch_only:
+        print(json.dumps(batch_costs(a.estimators, a.batch)))
+        return
+    out: dict = {"load_before": os.getloadavg(), "cpus": os.cpu_count()}
+    print(f"load average {out['load_before'][0]:.2f} {out['load_before'][1]:.2f} "
+          f"{out['load_before'][2]:.2f} on {out['cpus']} CPUs")
 
-    tabs = tables(max(a.reference_cases, 200))
+    tabs = tables(a.reference_cases)
     t0 = time.perf_counter()
-    for t in tabs[: a.reference_cases]:
+    for t in tabs:
         fly_reference(t)
     ref = (time.perf_counter() - t0) / a.reference_cases
     out["reference_s_per_case"] = ref
-    print(f"SciPy reference (oracle):           {ref * 1e3:9.1f} ms/case  "
-          f"{1 / ref:8.2f} cases/s")
+    print(f"SciPy reference (oracle): {ref * 1e3:9.1f} ms/case")
 
+    now = batch_costs(a.estimators, a.batch)
+    before = _before_costs(a.before, a.estimators, a.batch) if a.before else None
+    out["inprocess"] = now
+    out["inprocess_before"] = before
+    print(f"\nin-process batch of {a.batch}, ms per case (wall / CPU)")
+    print("| estimator | before wall | before CPU | now wall | now CPU | CPU before/now |")
+    print("|---|---|---|---|---|---|")
     for est in a.estimators:
-        simulate(Mission(), Vehicle(), GuidanceConfig(), tabs[:2], make_estimator(est))  # JIT
-        t0 = time.perf_counter()
-        simulate(Mission(), Vehicle(), GuidanceConfig(), tabs[:200], make_estimator(est))
-        per = (time.perf_counter() - t0) / 200
-        out[f"inprocess_{est}_s_per_case"] = per
-        print(f"in-process batch of 200 ({est:13s}) {per * 1e3:9.2f} ms/case  "
-              f"{1 / per:8.1f} cases/s  x{ref / per:6.0f} vs reference")
+        b = before[est] if before else None
+        bw = f"{b['wall'] * 1e3:.2f}" if b else "-"
+        bc = f"{b['cpu'] * 1e3:.2f}" if b else "-"
+        ratio = f"{b['cpu'] / now[est]['cpu']:.2f}" if b else "-"
+        print(f"| {est} | {bw} | {bc} | {now[est]['wall'] * 1e3:.2f} | "
+              f"{now[est]['cpu'] * 1e3:.2f} | {ratio} |")
 
-    for est in a.estimators:
-        for n in a.cases:
-            for w in a.workers:
-                with tempfile.TemporaryDirectory() as d:
-                    cfg = CampaignConfig(estimator=est, cases=n, seed=1)
-                    t0 = time.perf_counter()
-                    run_campaign(cfg, d, workers=w, backend="local" if w > 1 else "serial",
-                                 progress=False)
-                    wall = time.perf_counter() - t0
-                rate = n / wall
-                out[f"campaign_{est}_{n}_w{w}_s"] = wall
-                print(f"campaign {est:13s} {n:5d} cases, {w} worker(s): {wall:7.2f} s  "
-                      f"{rate:8.1f} cases/s  x{rate * ref:6.0f} vs reference")
+    if not a.skip_campaigns:
+        print("\ncampaigns: wall s (first chunk s) and throughput over the reference")
+        print("| estimator | cases | " + " | ".join(f"{w} worker(s)" for w in a.workers)
+              + " | speed-up |")
+        print("|---|---|" + "---|" * len(a.workers) + "---|")
+        for est in a.campaign_estimators or a.estimators:
+            for n in a.cases:
+                walls = []
+                cells = []
+                for w in a.workers:
+                    wall, first = timed_campaign(est, n, w)
+                    walls.append(wall)
+                    out[f"campaign_{est}_{n}_w{w}"] = {"wall": wall, "first_chunk": first}
+                    cells.append(f"{wall:.1f} ({first:.2f}) x{n / wall * ref:.0f}")
+                print(f"| {est} | {n} | " + " | ".join(cells)
+                      + f" | {walls[0] / walls[-1]:.2f} |", flush=True)
+    out["load_after"] = os.getloadavg()
+    print(f"\nload average {out['load_after'][0]:.2f} {out['load_after'][1]:.2f} "
+          f"{out['load_after'][2]:.2f}")
     if a.json:
         a.json.write_text(json.dumps(out, indent=2))
 

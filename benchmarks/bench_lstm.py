@@ -67,7 +67,10 @@ def bench_step(
     return out
 
 
-def bench_epoch(preset: str, seq_len: int, batches: int, device: str, threads: int) -> float:
+def bench_epoch(preset: str, seq_len: int, batches: int, device: str, threads: int,
+                batch_size: int | None = None) -> float:
+    """Seconds per epoch of 4000 training cases of ``preset`` (its batch size unless
+    ``batch_size``), extrapolated from ``batches`` synthetic batches after one warm-up."""
     cfg = PRESETS[preset]
     dev = torch.device(device)
     torch.set_num_threads(threads)
@@ -75,7 +78,7 @@ def bench_epoch(preset: str, seq_len: int, batches: int, device: str, threads: i
     model = DensityLSTM(hidden=cfg.hidden, layers=cfg.layers, dropout=cfg.dropout).to(dev)
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr0)
-    b = cfg.batch_size
+    b = batch_size or cfg.batch_size
     x = torch.randn(b, seq_len, 10, device=dev)
     y = torch.randn(b, 39, device=dev)
     ln = torch.full((b,), seq_len, device=dev)
@@ -109,6 +112,10 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--skip-train", action="store_true")
     ap.add_argument("--skip-step", action="store_true")
+    ap.add_argument("--train-threads", default="1,2", help=(
+        "torch intra-op thread counts of the training grid"))
+    ap.add_argument("--batch-sizes", default="", help=(
+        "mini-batch sizes of the training grid (default: each preset's and the paper's 128)"))
     ap.add_argument("--threads", type=int, default=0, help=(
         "torch intra-op threads (0: torch default); for NumPy's BLAS set OPENBLAS_NUM_THREADS"))
     ap.add_argument("--inputs", default="measured", help=(
@@ -134,15 +141,22 @@ def main() -> None:
     if not a.skip_train:
         print(f"\ntraining, s per 4000-case epoch at sequence length {a.seq_len} "
               f"(extrapolated from {a.train_batches} batches)")
-        threads0 = torch.get_num_threads()
-        for preset, threads in (("quick", 1), ("quick", threads0), ("paper", threads0)):
+        import os
+
+        print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+        print("| preset | network | batch | threads | s/epoch (4000 cases) | s/epoch at n_train |"
+              " min for the preset's epochs |")
+        print("|---|---|---|---|---|---|---|")
+        for preset in ("quick", "paper"):
             c = PRESETS[preset]
-            s = bench_epoch(preset, a.seq_len, a.train_batches, a.device, threads)
-            print(f"{preset:>6}: hidden {c.hidden} x{c.layers}, batch {c.batch_size}, "
-                  f"{threads} thread(s): "
-                  f"{s:8.2f} s/epoch  ({s * c.epochs / 60:.1f} min for {c.epochs} epochs "
-                  f"of 4000; {s * c.epochs * c.n_train / 4000 / 60:.1f} min at n_train "
-                  f"{c.n_train})")
+            sizes = ([int(v) for v in a.batch_sizes.split(",")] if a.batch_sizes
+                     else sorted({c.batch_size, 128}))
+            for bs in sizes:
+                for threads in map(int, a.train_threads.split(",")):
+                    s = bench_epoch(preset, a.seq_len, a.train_batches, a.device, threads, bs)
+                    own = s * c.n_train / 4000
+                    print(f"| {preset} | {c.layers}x{c.hidden} | {bs} | {threads} | {s:.2f} | "
+                          f"{own:.2f} | {own * c.epochs / 60:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
