@@ -1,5 +1,7 @@
 """Atomic file writes and strict JSON shared by the pipeline stages (plain helpers, no package
-imports).
+imports). Every result file of the package is written through :func:`atomic_path`: a
+temporary file beside the final one, fsync'ed, then ``os.replace``'d over its name, so a
+reader (or a resumed run) never sees a partial file.
 
 Files written here follow the process umask (``0o666 & ~umask``), as ``open`` would create
 them, not the 0600 of ``tempfile.mkstemp``. JSON is strict (RFC 8259): NaN becomes ``null``,
@@ -12,7 +14,8 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -63,21 +66,35 @@ def dumps_strict(obj: Any, **kwargs: Any) -> str:
     return json.dumps(strict_json(obj), allow_nan=False, **kwargs)
 
 
-def write_json_atomic(path: str | os.PathLike[str], obj: Any, indent: int = 2) -> Path:
-    """Write ``obj`` as strict JSON (:func:`strict_json`) to ``path`` via a temporary file in
-    the same folder and ``os.replace``, so readers never see a partial file; the file's mode
-    follows the umask."""
-    final = Path(path)
+@contextmanager
+def atomic_path(final: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path beside ``final`` (its folder created) for the caller to write;
+    on success fsync it and ``os.replace`` it over ``final``, on failure remove it. The file's
+    mode follows the umask, not ``mkstemp``'s 0600."""
+    final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
+    os.fchmod(fd, file_mode())
+    os.close(fd)
+    tmp = Path(tmp_name)
     try:
-        os.fchmod(fd, file_mode())
-        with os.fdopen(fd, "w") as f:
-            f.write(dumps_strict(obj, indent=indent, default=float))
-            f.flush()
-            os.fsync(f.fileno())
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
         os.replace(tmp, final)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return final
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically (:func:`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
+
+
+def write_json_atomic(path: str | os.PathLike[str], obj: Any, indent: int = 2) -> Path:
+    """Write ``obj`` as strict JSON (:func:`strict_json`) to ``path`` atomically
+    (:func:`atomic_path`)."""
+    return write_text_atomic(path, dumps_strict(obj, indent=indent, default=float))

@@ -19,6 +19,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
+from rhoguide._io import atomic_path
 from rhoguide.constants import KM
 
 PathArg = str | PathLike[str]
@@ -39,8 +40,8 @@ def new_figure(
 def save_figure(fig: Figure, path: PathArg) -> Path:
     """Write ``fig`` as PNG at ``DPI`` (creating the folder) and free it."""
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI, format="png")
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=DPI, format="png")
     fig.clear()
     return out
 

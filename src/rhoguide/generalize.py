@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from rhoguide._io import write_json_atomic
+from rhoguide._io import write_json_atomic, write_text_atomic
 from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions
 from rhoguide.campaign.runner import CampaignConfig, nominal_truth, run_campaign
 from rhoguide.errors import ConfigError
@@ -138,7 +138,7 @@ def generalize(
               "seed": seed, "sources": [r.to_dict() for r in reports]}
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "generalize.json", result)
-    (out / "generalize.md").write_text(markdown_table(result))
+    write_text_atomic(out / "generalize.md", markdown_table(result))
     return result
 
 

@@ -82,8 +82,10 @@ class CampaignResult:
 
         fig = miss_scatter_figure({self.config.estimator: self.cases})
         if path is not None:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            fig.savefig(path, dpi=150, format="png")
+            from rhoguide._io import atomic_path
+
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=150, format="png")
         return fig
 
 

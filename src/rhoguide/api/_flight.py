@@ -164,23 +164,23 @@ class Flight:
 
         fig = flight_figure(self.trajectory)
         if path is not None:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            fig.savefig(path, dpi=150, format="png")
+            from rhoguide._io import atomic_path
+
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=150, format="png")
         return fig
 
     def save(self, out: str | os.PathLike[str]) -> list[Path]:
         """Write ``trajectory.nc``, ``config.json``, ``summary.json``, ``environment.json``
         and the four flight figures into ``out``; return the figure paths."""
         from rhoguide._environment import ENVIRONMENT_FILE, write_environment
-        from rhoguide._io import file_mode, write_json_atomic
+        from rhoguide._io import atomic_path, write_json_atomic
         from rhoguide.evaluation.figures import plot_flight
 
         out_dir = Path(out)
         out_dir.mkdir(parents=True, exist_ok=True)
-        tmp = out_dir / ".trajectory.nc.tmp"
-        self.trajectory.to_netcdf(tmp, engine="h5netcdf")
-        os.chmod(tmp, file_mode())
-        tmp.replace(out_dir / "trajectory.nc")
+        with atomic_path(out_dir / "trajectory.nc") as tmp:
+            self.trajectory.to_netcdf(tmp, engine="h5netcdf")
         write_json_atomic(out_dir / "config.json", self.config())
         self.mission_config().write(out_dir / "config.toml")
         write_json_atomic(out_dir / "summary.json", self.summary())

@@ -31,7 +31,6 @@ import json
 import os
 import re
 import sys
-import tempfile
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -40,7 +39,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from rhoguide._io import file_mode
+from rhoguide._io import atomic_path, write_text_atomic
 from rhoguide.errors import ConfigError
 
 __all__ = [
@@ -74,25 +73,6 @@ LOCK_FILE = ".lock"
 SHARD_HASH_ATTR = "config_sha256"
 _SHARD_RE = re.compile(r"^chunk-(\d{5,})\.nc$")
 ENGINE = "h5netcdf"
-
-
-@contextmanager
-def atomic_path(final: Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``final``; on success fsync it and ``os.replace`` it."""
-    final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
-    os.fchmod(fd, file_mode())  # follow the umask, not mkstemp's 0600
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, final)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 class CampaignLocked(ConfigError):
@@ -146,9 +126,7 @@ def config_hash(config: Mapping[str, Any],
 
 def write_json(path: Path, obj: Any) -> Path:
     """Write ``obj`` as indented JSON, atomically."""
-    with atomic_path(Path(path)) as tmp:
-        tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
-    return Path(path)
+    return write_text_atomic(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
 
 def write_config(out_dir: Path, config: Mapping[str, Any]) -> Path:

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from rhoguide._environment import environment_info, write_environment
-from rhoguide._io import strict_json
+from rhoguide._io import strict_json, write_text_atomic
 
 __all__ = ["ReportSection", "environment_info", "write_environment", "write_report"]
 
@@ -67,5 +67,4 @@ def write_report(
     lines += ["## Environment", "", "```json",
               json.dumps(strict_json(env), indent=2, default=str), "```", ""]
     path = out / filename
-    path.write_text("\n".join(lines), encoding="utf-8")
-    return path
+    return write_text_atomic(path, "\n".join(lines))

@@ -20,13 +20,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
 import rhoguide
+from rhoguide._io import atomic_path
 from rhoguide.sensors import FEATURES, N_FEATURES, NoiseModel
 
 #: LSTM target altitudes: 4..80 km every 2 km (39 values), paper s. IV.B.
@@ -163,8 +163,8 @@ def build_dataset(cases: xr.Dataset, noise: bool = False, seed: int = 0) -> xr.D
 
 
 def save_dataset(ds: xr.Dataset, path: str | os.PathLike[str], chunk_cases: int = 256) -> Path:
-    """Write ``ds`` as netCDF4 (h5netcdf), chunked along ``case``, zlib-compressed; atomic
-    (temporary file in the same folder, then ``os.replace``)."""
+    """Write ``ds`` as netCDF4 (h5netcdf), chunked along ``case``, zlib-compressed, atomically
+    (``rhoguide._io.atomic_path``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     n_case = ds.sizes.get("case", 1)
@@ -177,23 +177,9 @@ def save_dataset(ds: xr.Dataset, path: str | os.PathLike[str], chunk_cases: int 
             for d in var.dims
         )
         encoding[name] = {"zlib": True, "complevel": 4, "shuffle": True, "chunksizes": chunks}
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    _default_mode(tmp)
-    try:
+    with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
-
-
-def _default_mode(path: str) -> None:
-    """mkstemp creates 0600 files; give the usual umask-based mode instead."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
 
 
 def open_dataset(path: str | os.PathLike[str]) -> xr.Dataset:

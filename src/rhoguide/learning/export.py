@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -26,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from rhoguide._io import dumps_strict, file_mode
+from rhoguide._io import atomic_path, dumps_strict
 from rhoguide.errors import ConfigError
 from rhoguide.learning.spec import ModelConfig
 
@@ -132,18 +131,8 @@ def save_npz(path: str | os.PathLike[str], arrays: ModelArrays) -> Path:
            "meta": meta}
     payload = {_STATE + k: np.asarray(v) for k, v in arrays.state.items()}
     payload["meta"] = np.array(dumps_strict(doc))
-    final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
-    try:
-        os.fchmod(fd, file_mode())
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, final)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(final) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **payload)
     return final
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -13,7 +12,8 @@ import torch
 from torch import nn
 
 import rhoguide
-from rhoguide.learning.dataset import TARGET_ALTITUDES_M, _default_mode
+from rhoguide._io import atomic_path
+from rhoguide.learning.dataset import TARGET_ALTITUDES_M
 from rhoguide.learning.measured import (
     BASELINES,
     REFERENCE_COUNT,
@@ -292,19 +292,8 @@ class DensityLSTM(nn.Module):
 
 # -- checkpoints --------------------------------------------------------------------------------
 def _atomic_torch_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    _default_mode(tmp)
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
 
 
 def save_checkpoint(

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from rhoguide._io import dumps_strict, file_mode
+from rhoguide._io import atomic_path, dumps_strict
 from rhoguide.errors import ConfigError
 from rhoguide.learning.export import ModelArrays, sha256_file
 from rhoguide.learning.uncertainty import LOG_SIGMA_MAX, LOG_SIGMA_MIN
@@ -113,11 +113,9 @@ def export_onnx(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str],
         names_out.append("log_sigma")
         axes.update({"extra": {0: "n", 1: "t"}, "log_sigma": {0: "n", 1: "t"}})
     final = Path(out)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.with_name(f".{final.name}.{os.getpid()}.tmp")
-    try:
-        import warnings
+    import warnings
 
+    with atomic_path(final) as tmp:
         with warnings.catch_warnings():  # the exporter's notices about its own deprecation
             warnings.simplefilter("ignore")
             torch.onnx.export(graph, args, str(tmp), dynamo=False, opset_version=opset,
@@ -129,11 +127,6 @@ def export_onnx(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str],
         entry.key = "rhoguide"
         entry.value = dumps_strict(_metadata(arrays, src))
         onnx.save(proto, str(tmp))
-        os.chmod(tmp, file_mode())
-        os.replace(tmp, final)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return final
 
 

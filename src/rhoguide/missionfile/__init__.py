@@ -74,15 +74,9 @@ class MissionConfig:
 
     def write(self, path: str | os.PathLike[str]) -> Path:
         """Write :meth:`to_toml` to ``path`` atomically (umask-following mode)."""
-        from rhoguide._io import file_mode
+        from rhoguide._io import write_text_atomic
 
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(f".{p.name}.tmp")
-        tmp.write_text(self.to_toml())
-        os.chmod(tmp, file_mode())
-        tmp.replace(p)
-        return p
+        return write_text_atomic(path, self.to_toml())
 
 
 def default_toml() -> str:
@@ -309,7 +303,7 @@ def write_gamma0(path: str | os.PathLike[str], gamma0: float) -> Path:
     """Set ``[mission] entry_flight_path_angle_deg`` of the mission file at ``path`` to
     ``gamma0`` [rad] (what ``rhoguide trim --config`` does); every other line is kept as it
     is. The new file is validated before it replaces the old one (atomically)."""
-    from rhoguide._io import file_mode
+    from rhoguide._io import write_text_atomic
 
     p = Path(path)
     lines = p.read_text().splitlines()
@@ -330,11 +324,7 @@ def write_gamma0(path: str | os.PathLike[str], gamma0: float) -> Path:
             lines.insert(header + 1, new)
     text = "\n".join(lines) + "\n"
     parse_config(text, source=p)
-    tmp = p.with_name(f".{p.name}.tmp")
-    tmp.write_text(text)
-    os.chmod(tmp, file_mode())
-    tmp.replace(p)
-    return p
+    return write_text_atomic(p, text)
 
 
 def file_key(dotted: str) -> str | None:
