@@ -9,6 +9,10 @@ from rhoguide.atmosphere.base import Atmosphere, AtmosphereState, sound_speed
 from rhoguide.constants import G0_MARS, R_GAS_MARS
 from rhoguide.errors import check_range
 
+#: The paper's onboard exponential model, eq. (exp_dens): rho = 2.63e-2 exp(-h / 10.15 km).
+EXPONENTIAL_RHO0: float = 2.63e-2  # [kg/m^3]
+EXPONENTIAL_SCALE_HEIGHT: float = 10.15e3  # [m]
+
 
 class ExponentialAtmosphere(Atmosphere):
     """rho(h) = rho0 exp(-h / H), the paper's onboard model (eq. exp_dens: 2.63e-2, 10.15 km).
@@ -18,7 +22,8 @@ class ExponentialAtmosphere(Atmosphere):
     dp/dh = -rho g0 exactly.
     """
 
-    def __init__(self, rho0: float = 2.63e-2, scale_height: float = 10.15e3) -> None:
+    def __init__(self, rho0: float = EXPONENTIAL_RHO0,
+                 scale_height: float = EXPONENTIAL_SCALE_HEIGHT) -> None:
         self.rho0 = check_range("rho0", rho0, 1e-6, 10.0, "kg/m^3")
         self.scale_height = check_range("scale_height", scale_height, 1e3, 1e5, "m")
         self.temperature = G0_MARS * self.scale_height / R_GAS_MARS

@@ -13,6 +13,7 @@ from rhoguide.atmosphere import (
     split_deviation,
 )
 from rhoguide.atmosphere.base import ONBOARD_GRID
+from rhoguide.atmosphere.exponential import EXPONENTIAL_RHO0, EXPONENTIAL_SCALE_HEIGHT
 from rhoguide.constants import ACTIVATION_LOAD, R_MARS
 from rhoguide.errors import check_range
 from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
@@ -25,7 +26,8 @@ class ExponentialEstimator(Estimator):
 
     name = "exponential"
 
-    def __init__(self, rho0: float = 2.63e-2, scale_height: float = 10.15e3) -> None:
+    def __init__(self, rho0: float = EXPONENTIAL_RHO0,
+                 scale_height: float = EXPONENTIAL_SCALE_HEIGHT) -> None:
         self.model = ExponentialAtmosphere(rho0=rho0, scale_height=scale_height)
         self._row = np.log(self.model.density(ONBOARD_GRID.values))
         self.n = 0

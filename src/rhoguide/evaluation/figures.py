@@ -26,8 +26,9 @@ from rhoguide._plotting import (
     plot_loss_curves,
     save_figure,
 )
+from rhoguide.atmosphere.exponential import EXPONENTIAL_RHO0, EXPONENTIAL_SCALE_HEIGHT
 from rhoguide.constants import KM
-from rhoguide.evaluation.paper import EXPONENTIAL_RHO0, EXPONENTIAL_SCALE_HEIGHT, method_label
+from rhoguide.evaluation.paper import method_label
 from rhoguide.evaluation.stats import WITHIN_RADIUS_M, landed_mask
 
 PathArg = str | PathLike[str]

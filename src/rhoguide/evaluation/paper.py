@@ -71,10 +71,6 @@ LSTM_NOISELESS_WITHIN_2KM: float = 1.0
 CURRICULUM_ITERATIONS: int = 13
 CURRICULUM_EPSILON: float = 0.03
 
-#: Nominal exponential model of the paper, eq. (exp_dens): rho = 2.63e-2 exp(-h / 10.15 km).
-EXPONENTIAL_RHO0: float = 2.63e-2  # [kg/m^3]
-EXPONENTIAL_SCALE_HEIGHT: float = 10.15e3  # [m]
-
 
 def paper_table(noisy: bool = False) -> Mapping[str, PaperStats]:
     """Table 9 when ``noisy`` else Table 7."""

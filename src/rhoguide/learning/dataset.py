@@ -27,10 +27,13 @@ import xarray as xr
 
 import rhoguide
 from rhoguide._io import atomic_path
+from rhoguide.atmosphere.exponential import EXPONENTIAL_RHO0, EXPONENTIAL_SCALE_HEIGHT
+from rhoguide.campaign.runner import TARGET_ALTITUDES
 from rhoguide.sensors import FEATURES, N_FEATURES, NoiseModel
 
 #: LSTM target altitudes: 4..80 km every 2 km (39 values), paper s. IV.B.
-TARGET_ALTITUDES_M: np.ndarray = np.arange(4, 81, 2) * 1e3
+#: The LSTM's target altitudes [m]: the campaign's grid (``campaign.runner.TARGET_ALTITUDES``).
+TARGET_ALTITUDES_M: np.ndarray = TARGET_ALTITUDES
 N_TARGETS: int = TARGET_ALTITUDES_M.size
 
 #: How targets below the lowest altitude flown are filled (recorded in ``attrs["config"]``).
@@ -227,8 +230,8 @@ def synthetic_cases(
     rng = np.random.default_rng(seed)
     min_len = min_len or max(2, n_step * 2 // 3)
     length = rng.integers(min_len, n_step + 1, n_case)
-    rho0 = 2.63e-2 * np.exp(rng.uniform(-0.3, 0.3, n_case))
-    scale_h = 10.15e3 * np.exp(rng.uniform(-0.1, 0.1, n_case))
+    rho0 = EXPONENTIAL_RHO0 * np.exp(rng.uniform(-0.3, 0.3, n_case))
+    scale_h = EXPONENTIAL_SCALE_HEIGHT * np.exp(rng.uniform(-0.1, 0.1, n_case))
     beta = 380.0  # ballistic coefficient [kg/m^2]
     h_end = rng.uniform(6e3, 14e3, n_case)
     t = np.arange(n_step)[None, :] / (length[:, None] - 1)
