@@ -120,8 +120,8 @@ def test_gram_rows_out_of_order_are_not_silent(tmp_path):
 
 @pytest.mark.parametrize(("argv", "msg"), [
     (["campaign", "--estimator", "exponential", "--cases", "1000000000"], "at most"),
-    (["curriculum", "--device", "tpu"], "--device = 'tpu'"),
-    (["reproduce", "--device", "tpu"], "--device = 'tpu'"),
+    (["curriculum", "--device", "tpu"], "'--device': Value error, 'tpu' is not one of"),
+    (["reproduce", "--device", "tpu"], "'--device': Value error, 'tpu' is not one of"),
 ])
 def test_options_refused_before_any_work(argv, msg, tmp_path):
     from typer.testing import CliRunner

@@ -48,6 +48,22 @@ class BackendChoice(StrEnum):
     serial = "serial"
 
 
+class DeviceChoice(StrEnum):
+    """``--device``: where the LSTM trains (``learning.train.resolve_device``)."""
+
+    auto = "auto"
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+class PresetChoice(StrEnum):
+    """``--preset``: the training and study presets (``learning.presets.PRESETS``,
+    ``reproduce.get_study_preset``)."""
+
+    quick = "quick"
+    paper = "paper"
+
+
 def emit_json(obj: dict) -> None:
     """Print ``obj`` as one line of strict JSON (NaN -> null, inf -> "inf") on stdout."""
     from rhoguide._io import dumps_strict

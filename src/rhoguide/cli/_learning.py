@@ -11,7 +11,7 @@ from typing import Annotated
 import typer
 
 from rhoguide.cli import app
-from rhoguide.cli._common import emit_json, friendly_errors
+from rhoguide.cli._common import DeviceChoice, PresetChoice, emit_json, friendly_errors
 from rhoguide.errors import ConfigError
 
 
@@ -76,9 +76,9 @@ def dataset_cmd(
 @friendly_errors
 def train_cmd(
     dataset: Annotated[Path, typer.Option("--dataset", help="data set from `rhoguide dataset`")],
-    preset: Annotated[str, typer.Option("--preset", help="quick | paper")] = "quick",
+    preset: Annotated[PresetChoice, typer.Option("--preset", help="training preset")] = PresetChoice.quick,  # noqa: E501
     epochs: Annotated[int | None, typer.Option("--epochs", help="override the preset")] = None,
-    device: Annotated[str, typer.Option("--device", help="auto | cpu | cuda")] = "auto",
+    device: Annotated[DeviceChoice, typer.Option("--device", help="where the LSTM trains")] = DeviceChoice.auto,  # noqa: E501
     out: Annotated[Path, typer.Option("--out", help="output folder")] = Path("runs/lstm"),
     resume: Annotated[bool, typer.Option("--resume", help=(
         "continue from OUT/last.pt (refused when it was written with other options or data); "
@@ -102,16 +102,10 @@ def train_cmd(
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
 ) -> None:
     """Train the density LSTM; writes OUT/last.pt, OUT/best.pt, OUT/history.json, OUT/loss.png."""
-    from rhoguide.learning.presets import PRESETS, get_preset
-    from rhoguide.learning.train import train
-
-    if preset not in PRESETS:
-        raise ConfigError(f"--preset = {preset!r}: allowed {', '.join(sorted(PRESETS))}")
-    if device not in ("auto", "cpu", "cuda"):
-        raise ConfigError(f"--device = {device!r}: allowed auto, cpu, cuda")
     from rhoguide.learning.measured import BASELINES
     from rhoguide.learning.model import INPUTS
-    from rhoguide.learning.train import LOSS_WEIGHTINGS
+    from rhoguide.learning.presets import get_preset
+    from rhoguide.learning.train import LOSS_WEIGHTINGS, train
 
     if inputs is not None and inputs not in INPUTS:
         raise ConfigError(f"--inputs = {inputs!r}: allowed {', '.join(INPUTS)}")
@@ -121,7 +115,7 @@ def train_cmd(
         raise ConfigError(
             f"--loss-weighting = {loss_weighting!r}: allowed {', '.join(LOSS_WEIGHTINGS)}")
     try:
-        cfg = get_preset(preset, epochs=epochs, device=device, seed=seed, n_train=n_train,
+        cfg = get_preset(str(preset), epochs=epochs, device=str(device), seed=seed, n_train=n_train,
                          n_val=n_val, inputs=inputs, loss_weighting=loss_weighting,
                          baseline=baseline)
         init = None

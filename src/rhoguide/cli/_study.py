@@ -10,6 +10,9 @@ import typer
 from rhoguide.cli import app
 from rhoguide.cli._common import (
     CONFIG_HELP,
+    BackendChoice,
+    DeviceChoice,
+    PresetChoice,
     differs_from_defaults,
     emit_json,
     friendly_errors,
@@ -18,7 +21,6 @@ from rhoguide.cli._common import (
 )
 from rhoguide.errors import ConfigError
 
-_BACKENDS = ("local", "dask", "serial")
 _STUDY_CONFIG_HELP = (CONFIG_HELP + "; the study flies the paper's mission, vehicle and "
                       "dispersions (its presets), so only [guidance] lateral may differ from "
                       "`rhoguide config`'s; written to OUT/config.toml")
@@ -46,22 +48,15 @@ def _study_lateral(command: str, config: Path | None, lateral: str | None, out: 
     return lateral
 
 
-def _check_backend(backend: str, device: str = "auto") -> None:
-    if backend not in _BACKENDS:
-        raise ConfigError(f"--backend = {backend!r}: allowed {', '.join(_BACKENDS)}")
-    if device not in ("auto", "cpu", "cuda"):
-        raise ConfigError(f"--device = {device!r}: allowed auto, cpu, cuda")
-
-
 @app.command()
 @friendly_errors
 def curriculum(
-    preset: Annotated[str, typer.Option(help="quick | paper")] = "quick",
+    preset: Annotated[PresetChoice, typer.Option(help="study preset")] = PresetChoice.quick,
     out: Annotated[Path, typer.Option(help="output directory")] = Path("runs/curriculum"),
     workers: Annotated[int | None, typer.Option(help="worker processes")] = None,
-    backend: Annotated[str, typer.Option(help="local | dask | serial")] = "local",
+    backend: Annotated[BackendChoice, typer.Option(help="where campaign chunks run")] = BackendChoice.local,  # noqa: E501
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address")] = None,
-    device: Annotated[str, typer.Option(help="auto | cpu | cuda")] = "auto",
+    device: Annotated[DeviceChoice, typer.Option(help="where the LSTM trains")] = DeviceChoice.auto,  # noqa: E501
     resume: Annotated[bool, typer.Option(help="continue an interrupted curriculum")] = False,
     lateral: Annotated[str | None, typer.Option(help="guidance lateral channel of every campaign: deadband (the paper's) | predictive (default: the --config file's, else deadband)")] = None,  # noqa: E501
     json_out: Annotated[bool, typer.Option("--json", help="print the iterations as JSON")] = False,  # noqa: E501
@@ -73,12 +68,11 @@ def curriculum(
     from rhoguide.learning.curriculum import run_curriculum
     from rhoguide.reproduce import get_study_preset
 
-    _check_backend(backend, device)
     lateral = _study_lateral("curriculum", config, lateral, out)
-    p = get_study_preset(preset)
+    p = get_study_preset(str(preset))
     cfg = replace(p.curriculum, lateral=parse_lateral(lateral),
-                  train=replace(p.curriculum.train, device=device))
-    res = run_curriculum(cfg, out, workers=workers, backend=backend, scheduler=scheduler,
+                  train=replace(p.curriculum.train, device=str(device)))
+    res = run_curriculum(cfg, out, workers=workers, backend=str(backend), scheduler=scheduler,
                          resume=resume, progress=not json_out,
                          log=(lambda s: None) if json_out else typer.echo)
     if json_out:
@@ -91,12 +85,12 @@ def curriculum(
 @app.command()
 @friendly_errors
 def reproduce(
-    preset: Annotated[str, typer.Option(help="quick | paper")] = "quick",
+    preset: Annotated[PresetChoice, typer.Option(help="study preset")] = PresetChoice.quick,
     out: Annotated[Path, typer.Option(help="output directory")] = Path("runs/reproduce"),
     workers: Annotated[int | None, typer.Option(help="worker processes")] = None,
-    backend: Annotated[str, typer.Option(help="local | dask | serial")] = "local",
+    backend: Annotated[BackendChoice, typer.Option(help="where campaign chunks run")] = BackendChoice.local,  # noqa: E501
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address")] = None,
-    device: Annotated[str, typer.Option(help="auto | cpu | cuda")] = "auto",
+    device: Annotated[DeviceChoice, typer.Option(help="where the LSTM trains")] = DeviceChoice.auto,  # noqa: E501
     resume: Annotated[bool, typer.Option(help="continue an interrupted reproduction")] = False,
     lateral: Annotated[str | None, typer.Option(help="guidance lateral channel of every campaign: deadband (the paper's) | predictive (default: the --config file's, else deadband)")] = None,  # noqa: E501
     sources: Annotated[list[str] | None, typer.Option("--sources", help="gram:PATH of a real MarsGRAM source for the generalisation stage (repeat for several; none: no such stage)")] = None,  # noqa: E501
@@ -108,11 +102,10 @@ def reproduce(
     from rhoguide.reproduce import get_study_preset
     from rhoguide.reproduce import reproduce as run
 
-    _check_backend(backend, device)
     lateral = _study_lateral("reproduce", config, lateral, out)
-    study = replace(get_study_preset(preset), lateral=parse_lateral(lateral))
-    res = run(study, out, workers=workers, backend=backend,
-              scheduler=scheduler, resume=resume, device=device, log=typer.echo,
+    study = replace(get_study_preset(str(preset)), lateral=parse_lateral(lateral))
+    res = run(study, out, workers=workers, backend=str(backend),
+              scheduler=scheduler, resume=resume, device=str(device), log=typer.echo,
               sources=sources or ())
     from rhoguide.evaluation.stats import Summary
     from rhoguide.evaluation.tables import comparison_table

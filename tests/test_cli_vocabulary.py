@@ -1,0 +1,34 @@
+"""One flag vocabulary: enumerated options are Choice types whose values are the library's own
+lists, so the CLI cannot drift from what the library accepts."""
+
+from __future__ import annotations
+
+import pytest
+from typer.testing import CliRunner
+
+from rhoguide.campaign.executors import BACKENDS
+from rhoguide.cli import app
+from rhoguide.cli._common import BackendChoice, DeviceChoice, Lateral, PresetChoice
+from rhoguide.guidance.fnpeg import LATERAL_MODES
+from rhoguide.learning.presets import PRESETS as TRAINING_PRESETS
+from rhoguide.reproduce import PRESETS as STUDY_PRESETS
+
+
+def test_choices_are_the_library_lists() -> None:
+    assert {c.value for c in BackendChoice} == set(BACKENDS)
+    assert {c.value for c in PresetChoice} == set(TRAINING_PRESETS) == set(STUDY_PRESETS)
+    assert {c.value for c in Lateral} == set(LATERAL_MODES)
+    assert {c.value for c in DeviceChoice} == {"auto", "cpu", "cuda"}  # learning.train.resolve_device
+
+
+@pytest.mark.parametrize("args, option", [
+    (["train", "--dataset", "x.nc", "--device", "gpu"], "--device"),
+    (["train", "--dataset", "x.nc", "--preset", "fast"], "--preset"),
+    (["curriculum", "--backend", "gpu"], "--backend"),
+    (["reproduce", "--device", "tpu"], "--device"),
+    (["reproduce", "--preset", "fast"], "--preset"),
+])
+def test_a_bad_choice_is_a_usage_error_naming_the_option(args: list[str], option: str) -> None:
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2, r.output
+    assert option in r.output and "Traceback" not in r.output
