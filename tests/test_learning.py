@@ -480,8 +480,11 @@ def test_cli_dataset_train_evaluate(cases, tmp_path):
     r = run(app, ["train", "--dataset", str(dpath), "--epochs", "1", "--n-train", "48",
                   "--n-val", "16", "--device", "cpu", "--out", str(tmp_path / "run"),
                   "--inputs", "deviation", "--loss-weighting", "information",
-                  "--baseline", "measured", "--no-progress"])
+                  "--baseline", "measured", "--json"])
     assert r.exit_code == 0, r.output
+    res = json.loads(r.output.strip().splitlines()[-1])
+    assert res["epochs"] == 1 and res["best_epoch"] == 1
+    assert res["best_checkpoint"] == str(tmp_path / "run" / "best.pt")
     _, meta = load_checkpoint(tmp_path / "run" / "best.pt")
     assert meta["model_config"]["inputs"] == "deviation"
     assert meta["model_config"]["baseline"] == "measured"

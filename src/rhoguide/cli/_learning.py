@@ -100,6 +100,7 @@ def train_cmd(
         "warm start from this checkpoint (weights, normaliser and architecture), e.g. to "
         "fine-tune the shipped model on wider dispersions"))] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
+    as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON (no progress bar)")] = False,  # noqa: E501
 ) -> None:
     """Train the density LSTM; writes OUT/last.pt, OUT/best.pt, OUT/history.json, OUT/loss.png."""
     from rhoguide.learning.measured import BASELINES
@@ -123,14 +124,22 @@ def train_cmd(
             from rhoguide.learning.model import load_checkpoint
 
             init, _ = load_checkpoint(init_model)
-        result = train(_open_data(dataset), cfg, out, resume=resume, progress=progress,
-                       init_model=init)
+        result = train(_open_data(dataset), cfg, out, resume=resume,
+                       progress=progress and not as_json, init_model=init)
         from rhoguide._environment import write_environment
 
         write_environment(Path(out) / "environment.json")
     except (ValueError, RuntimeError) as exc:
         raise ConfigError(str(exc)) from None
     h = result.history
+    if as_json:
+        emit_json({"out": str(result.out_dir), "epochs": len(h["epoch"]),
+                   "final_train_loss": h["train_loss"][-1] if h["epoch"] else None,
+                   "final_val_loss": h["val_loss"][-1] if h["epoch"] else None,
+                   "best_val_loss": result.best_val_loss, "best_epoch": result.best_epoch,
+                   "best_checkpoint": str(result.best_checkpoint),
+                   "last_checkpoint": str(result.last_checkpoint)})
+        return
     typer.echo(f"done: {len(h['epoch'])} epochs, final train {h['train_loss'][-1]:.4g} "
                f"val {h['val_loss'][-1]:.4g}; best val {result.best_val_loss:.4g} at epoch "
                f"{result.best_epoch} -> {result.best_checkpoint}" if h["epoch"] else "no epochs")
