@@ -18,7 +18,8 @@ def test_choices_are_the_library_lists() -> None:
     assert {c.value for c in BackendChoice} == set(BACKENDS)
     assert {c.value for c in PresetChoice} == set(TRAINING_PRESETS) == set(STUDY_PRESETS)
     assert {c.value for c in Lateral} == set(LATERAL_MODES)
-    assert {c.value for c in DeviceChoice} == {"auto", "cpu", "cuda"}  # learning.train.resolve_device
+    # the values learning.train.resolve_device accepts
+    assert {c.value for c in DeviceChoice} == {"auto", "cpu", "cuda"}
 
 
 @pytest.mark.parametrize("args, option", [

@@ -146,3 +146,6 @@ def test_reproduce_command_hands_over_its_options(tmp_path, monkeypatch):
     assert seen["study"].lateral == "predictive" and seen["device"] == "cpu"
     assert seen["resume"] is True and tuple(seen["sources"]) == ("gram:x.txt",)
     assert "report:" in r.output
+    r = run(app, ["reproduce", "--out", str(tmp_path), "--backend", "serial", "--json"])
+    d = _json(r)
+    assert d["report"] == str(tmp_path / "report.md") and d["tables"] == {}

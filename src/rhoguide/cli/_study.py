@@ -95,6 +95,7 @@ def reproduce(
     lateral: Annotated[str | None, typer.Option(help="guidance lateral channel of every campaign: deadband (the paper's) | predictive (default: the --config file's, else deadband)")] = None,  # noqa: E501
     sources: Annotated[list[str] | None, typer.Option("--sources", help="gram:PATH of a real MarsGRAM source for the generalisation stage (repeat for several; none: no such stage)")] = None,  # noqa: E501
     config: Annotated[Path | None, typer.Option(help=_STUDY_CONFIG_HELP)] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="print the comparison tables and the report path as JSON (the stage log goes to stderr)")] = False,  # noqa: E501
 ) -> None:
     """Data, training, curriculum, comparison and report: the paper's study in one command."""
     from dataclasses import replace
@@ -105,8 +106,12 @@ def reproduce(
     lateral = _study_lateral("reproduce", config, lateral, out)
     study = replace(get_study_preset(str(preset)), lateral=parse_lateral(lateral))
     res = run(study, out, workers=workers, backend=str(backend),
-              scheduler=scheduler, resume=resume, device=str(device), log=typer.echo,
+              scheduler=scheduler, resume=resume, device=str(device),
+              log=(lambda s: typer.echo(s, err=True)) if json_out else typer.echo,
               sources=sources or ())
+    if json_out:
+        emit_json({"out": str(out), "report": str(res.report), "tables": res.tables})
+        return
     from rhoguide.evaluation.stats import Summary
     from rhoguide.evaluation.tables import comparison_table
 
