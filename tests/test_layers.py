@@ -19,7 +19,6 @@ LAYERS: dict[str, int] = {
 #: Upward imports that exist today and are scheduled to go (the library refactor); the test
 #: fails on any new one, and on any of these once it is gone (so the list cannot go stale).
 KNOWN_DEBT: set[tuple[str, str]] = {
-    ("campaign/storage", "rhoguide.evaluation"),
     ("guidance/trim", "rhoguide.simulation"),
     ("learning/evaluate", "rhoguide._plotting"),
     ("learning/train", "rhoguide._plotting"),

@@ -41,7 +41,7 @@ _EXPORTS: dict[str, str] = {
     "Mission": "rhoguide.mission",
     "Vehicle": "rhoguide.vehicle",
     "GuidanceConfig": "rhoguide.guidance.fnpeg",
-    "DeployBox": "rhoguide.evaluation.stats",
+    "DeployBox": "rhoguide.campaign.summary",
     "ConfigError": "rhoguide.errors",
 }
 
@@ -77,10 +77,10 @@ if TYPE_CHECKING:
         nominal_atmosphere,
         register_estimator,
     )
+    from rhoguide.campaign.summary import DeployBox
     from rhoguide.errors import ConfigError
     from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
     from rhoguide.estimators.registry import make_estimator
-    from rhoguide.evaluation.stats import DeployBox
     from rhoguide.guidance.fnpeg import GuidanceConfig
     from rhoguide.mission import Mission
     from rhoguide.vehicle import Vehicle

@@ -366,9 +366,9 @@ def _predictive_section(out: Path, preset: StudyPreset) -> tuple[Any, dict[str, 
     """Report section and summaries (also ``table_predictive.csv``) of the compare-predictive
     stage, None when it did not run: each estimator's deadband row on the cases flown
     predictive, then its predictive row (``evaluation.tables.paired_lateral_results``)."""
+    from rhoguide.campaign.summary import summarize
     from rhoguide.evaluation import tables as tb
     from rhoguide.evaluation.report import ReportSection
-    from rhoguide.evaluation.stats import summarize
 
     runs: dict[str, dict[str, xr.Dataset]] = {"compare": {}, "compare-predictive": {}}
     for sub, found in runs.items():
@@ -395,9 +395,9 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
     """Tables, figures and report.md from the stored results of a reproduction."""
     from rhoguide.atmosphere import MarsAtmosphere
     from rhoguide.campaign.dispersions import DispersionSpec, draw
+    from rhoguide.campaign.summary import summarize
     from rhoguide.evaluation import figures, paper
     from rhoguide.evaluation.report import ReportSection, environment_info, write_report
-    from rhoguide.evaluation.stats import summarize
     from rhoguide.evaluation.tables import comparison_table, edl_table, write_table_csv
     from rhoguide.mission import Mission
 

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 
     from rhoguide.campaign.entry import EntryDispersions
     from rhoguide.campaign.runner import CampaignConfig
-    from rhoguide.evaluation.stats import DeployBox, Summary
+    from rhoguide.campaign.summary import DeployBox, Summary
     from rhoguide.guidance.fnpeg import GuidanceConfig
     from rhoguide.mission import Mission
     from rhoguide.missionfile import MissionConfig
@@ -196,10 +196,10 @@ def campaign(
     from rhoguide.campaign import CampaignConfig, parse_dispersions, run_campaign
     from rhoguide.campaign.entry import EntryDispersions
     from rhoguide.campaign.executors import BACKENDS, validate_scheduler_address
+    from rhoguide.campaign.summary import DeployBox
+    from rhoguide.campaign.summary import summarize as _summarize
     from rhoguide.constants import DEG
     from rhoguide.errors import check_range
-    from rhoguide.evaluation.stats import DeployBox
-    from rhoguide.evaluation.stats import summarize as _summarize
     from rhoguide.guidance.fnpeg import LATERAL_MODES
     from rhoguide.missionfile import MissionConfig, resolve_config
 

@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from rhoguide.atmosphere.base import AtmosphereTable
-    from rhoguide.evaluation.stats import DeployBox
+    from rhoguide.campaign.summary import DeployBox
     from rhoguide.guidance.fnpeg import GuidanceConfig
     from rhoguide.mission import Mission
     from rhoguide.missionfile import MissionConfig
@@ -239,10 +239,10 @@ def fly(
     from dataclasses import replace
 
     from rhoguide.campaign.dispersions import DispersionSpec, draw, parse_dispersions
+    from rhoguide.campaign.summary import DeployBox
     from rhoguide.constants import DEG
     from rhoguide.errors import check_range
     from rhoguide.estimators.registry import make_estimator
-    from rhoguide.evaluation.stats import DeployBox
     from rhoguide.guidance.fnpeg import LATERAL_MODES, GuidanceConfig
     from rhoguide.mission import Mission
     from rhoguide.missionfile import resolve_config

@@ -556,7 +556,7 @@ def run_campaign(
             campaign holds is refused (``storage.CampaignLocked``).
         progress: rich progress bar on stderr.
         chunk_fn: the module-level function that flies a chunk (tests substitute a fake).
-        summarize: ``ds -> dict`` (default ``rhoguide.evaluation.summarize(ds).to_dict()``).
+        summarize: ``ds -> dict`` (default ``rhoguide.campaign.summary.summarize(ds).to_dict()``).
         summary_extra: more fields for ``summary.json`` (the API's and CLI's description of
             the run: gamma0 source, lateral channel, ...).
 

@@ -7,7 +7,7 @@ Layout of a campaign directory::
       shards/chunk-00000.nc   one xarray Dataset per finished chunk (netCDF, h5netcdf)
       shards/chunk-00001.nc
       cases.nc                all cases, sorted by case_index (written by merge)
-      summary.json            evaluation.summarize(cases) + wall_s
+      summary.json            campaign.summary.summarize(cases) + wall_s
 
 Every file is written atomically: to a hidden temporary file in the same directory, flushed
 and fsync'ed, then ``os.replace``'d over its final name. A writer that dies mid-write leaves
@@ -327,7 +327,7 @@ def merge(out_dir: Path, summarize: Callable[[xr.Dataset], Mapping[str, Any]] | 
           extra: Mapping[str, Any] | None = None, expected_cases: int | None = None) -> Path:
     """Concatenate every shard into ``cases.nc`` sorted by ``case_index``; write ``summary.json``.
 
-    ``summarize(ds)`` gives the summary dict (default: ``rhoguide.evaluation.summarize``);
+    ``summarize(ds)`` gives the summary dict (default: ``rhoguide.campaign.summary.summarize``);
     ``extra`` is merged into it (e.g. ``wall_s``). Raises if a case appears twice, or if
     ``expected_cases`` is given and the shards do not hold exactly cases ``0..expected-1``.
     """
@@ -356,7 +356,7 @@ def merge(out_dir: Path, summarize: Callable[[xr.Dataset], Mapping[str, Any]] | 
     with atomic_path(cases) as tmp:
         ds.to_netcdf(tmp, engine=ENGINE)
     if summarize is None:
-        from rhoguide.evaluation import summarize as _summarize
+        from rhoguide.campaign.summary import summarize as _summarize
 
         def summarize(d: xr.Dataset) -> Mapping[str, Any]:
             return _summarize(d).to_dict()

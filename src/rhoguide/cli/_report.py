@@ -33,8 +33,8 @@ def compare(
     import numpy as np
     import xarray as xr
 
+    from rhoguide.campaign.summary import summarize
     from rhoguide.evaluation import figures, paper
-    from rhoguide.evaluation.stats import summarize
     from rhoguide.evaluation.tables import (
         comparison_table,
         edl_table,

@@ -112,7 +112,7 @@ def reproduce(
     if json_out:
         emit_json({"out": str(out), "report": str(res.report), "tables": res.tables})
         return
-    from rhoguide.evaluation.stats import Summary
+    from rhoguide.campaign.summary import Summary
     from rhoguide.evaluation.tables import comparison_table
 
     for tag, rows in res.tables.items():

@@ -5,6 +5,22 @@ Nothing here simulates or imports simulation, campaign or learning code.
 
 from __future__ import annotations
 
+from rhoguide.campaign.summary import (
+    EDL_FIELDS,
+    IMPLAUSIBLE_MEAN_KM,
+    DeployBox,
+    Summary,
+    curriculum_converged,
+    edl_statistics,
+    implausible,
+    landed_mask,
+    load_results,
+    relative_change,
+    status_counts,
+    status_names,
+    summarize,
+    summarize_all,
+)
 from rhoguide.evaluation.figures import (
     exponential_density,
     plot_curriculum,
@@ -28,22 +44,6 @@ from rhoguide.evaluation.report import (
     environment_info,
     write_environment,
     write_report,
-)
-from rhoguide.evaluation.stats import (
-    EDL_FIELDS,
-    IMPLAUSIBLE_MEAN_KM,
-    DeployBox,
-    Summary,
-    curriculum_converged,
-    edl_statistics,
-    implausible,
-    landed_mask,
-    load_results,
-    relative_change,
-    status_counts,
-    status_names,
-    summarize,
-    summarize_all,
 )
 from rhoguide.evaluation.tables import comparison_table, edl_table, write_table_csv
 

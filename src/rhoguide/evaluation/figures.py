@@ -27,9 +27,9 @@ from rhoguide._plotting import (
     save_figure,
 )
 from rhoguide.atmosphere.exponential import EXPONENTIAL_RHO0, EXPONENTIAL_SCALE_HEIGHT
+from rhoguide.campaign.summary import WITHIN_RADIUS_M, landed_mask
 from rhoguide.constants import KM
 from rhoguide.evaluation.paper import method_label
-from rhoguide.evaluation.stats import WITHIN_RADIUS_M, landed_mask
 
 PathArg = str | PathLike[str]
 Results = Mapping[str, xr.Dataset] | xr.Dataset

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from rhoguide.campaign.summary import Summary, landed_mask, summarize
 from rhoguide.evaluation.paper import PaperStats, method_label
-from rhoguide.evaluation.stats import Summary, landed_mask, summarize
 
 #: A paper row: a :class:`PaperStats` or ``(mean, sigma, p01, p99)`` in km.
 PaperRow = PaperStats | Sequence[float]

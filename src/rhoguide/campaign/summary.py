@@ -1,4 +1,5 @@
-"""Terminal-accuracy statistics of one stored Monte Carlo campaign.
+"""Terminal-accuracy statistics of one stored Monte Carlo campaign: the campaign's own
+summary (``summary.json``), which evaluation, the API and the CLI read.
 
 Reads the per-case campaign Dataset (dim ``case``; see docs/architecture.md, "campaign
 results"). Everything here is SI (metres) except the fields of :class:`Summary`, which are
@@ -18,10 +19,11 @@ import numpy as np
 import xarray as xr
 
 from rhoguide.constants import KM
+from rhoguide.simulation import Status
 
-#: Status code of a case that reached the target energy normally (``simulation.Status``).
-LANDED_CODE: int = 0
-LANDED_NAME: str = "landed"
+#: Status code and name of a case that reached the target energy normally.
+LANDED_CODE: int = int(Status.LANDED)
+LANDED_NAME: str = Status.names()[LANDED_CODE]
 #: Radius of the paper's accuracy circle [m] (paper, Results: "2-km radius circle").
 WITHIN_RADIUS_M: float = 2_000.0
 #: The curriculum's stopping tolerance on the relative change of mean and std (paper, s.IV.D).
