@@ -123,3 +123,13 @@ def test_per_case_vehicles_fly_in_one_call_as_one_call_each():
         alone = run(np.array([i]), float(beta[i]), float(ld[i]))
         for a, b in zip(together, alone, strict=True):
             np.testing.assert_array_equal(a[i], b[0])  # the same kernel arithmetic: exact
+
+
+def test_single_blas_thread_sets_one_and_restores():
+    from rhoguide.dynamics.threads import blas_threads, single_blas_thread
+
+    before = blas_threads()  # one count per OpenBLAS loaded (NumPy's wheel has one); empty
+    # where NumPy uses another BLAS, and then there is nothing to set
+    with single_blas_thread(), single_blas_thread():  # re-entrant
+        assert blas_threads() == [1] * len(before)
+    assert blas_threads() == before

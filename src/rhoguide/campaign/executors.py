@@ -37,6 +37,7 @@ from typing import Any, Literal, Protocol
 import xarray as xr
 
 from rhoguide.campaign import _local
+from rhoguide.campaign._progress import Progress as _Progress
 from rhoguide.errors import ConfigError
 
 __all__ = [
@@ -227,53 +228,6 @@ class _Interrupt:
         for sig, old in self._old.items():
             signal.signal(sig, old)
         self._old = {}
-
-
-class _Progress:
-    def __init__(self, total_cases: int, done_cases: int, enabled: bool) -> None:
-        self._p = None
-        if enabled:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self._p = Progress(
-                TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
-                TextColumn("cases"), TextColumn("{task.fields[rate]}"),
-                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                console=Console(stderr=True), transient=False,
-            )
-            self._task = self._p.add_task("cases", total=total_cases, completed=done_cases,
-                                          rate="")
-            self._start_done = done_cases
-            import time
-
-            self._t0 = time.perf_counter()
-
-    def __enter__(self) -> _Progress:
-        if self._p is not None:
-            self._p.start()
-        return self
-
-    def advance(self, n: int) -> None:
-        if self._p is None:
-            return
-        import time
-
-        self._p.advance(self._task, n)
-        done = self._p.tasks[0].completed - self._start_done
-        dt = time.perf_counter() - self._t0
-        self._p.update(self._task, rate=f"{done / dt:.1f} cases/s" if dt > 0 else "")
-
-    def __exit__(self, *exc: object) -> None:
-        if self._p is not None:
-            self._p.stop()
 
 
 def execute(
