@@ -34,7 +34,7 @@ from rhoguide.campaign.executors import BACKENDS, CampaignInterrupted, ChunkFail
 from rhoguide.campaign.runner import (
     TARGET_ALTITUDES,
     CampaignConfig,
-    CampaignResult,
+    CampaignRun,
     ChunkTask,
     chunk_tasks,
     params_dataset,
@@ -50,7 +50,7 @@ __all__ = [
     "TARGET_ALTITUDES",
     "CampaignConfig",
     "CampaignInterrupted",
-    "CampaignResult",
+    "CampaignRun",
     "CaseParams",
     "ChunkFailed",
     "ChunkTask",

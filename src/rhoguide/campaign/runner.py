@@ -43,7 +43,7 @@ if TYPE_CHECKING:
 __all__ = [
     "TARGET_ALTITUDES",
     "CampaignConfig",
-    "CampaignResult",
+    "CampaignRun",
     "ChunkTask",
     "chunk_tasks",
     "result_to_dataset",
@@ -262,8 +262,9 @@ def chunk_tasks(config: CampaignConfig, skip: set[int] | frozenset[int] = frozen
 
 
 @dataclass(frozen=True)
-class CampaignResult:
-    """Where a campaign's results are, plus the merged data and its summary."""
+class CampaignRun:
+    """A finished :func:`run_campaign`: where its results are, the merged data and its summary
+    (the public, user-facing result is ``rhoguide.CampaignResult``)."""
 
     out_dir: Path
     config_path: Path
@@ -540,7 +541,7 @@ def run_campaign(
     chunk_fn: Callable[[ChunkTask], xr.Dataset] = run_chunk,
     summarize: Callable[[xr.Dataset], Mapping[str, Any]] | None = None,
     summary_extra: Mapping[str, Any] | None = None,
-) -> CampaignResult:
+) -> CampaignRun:
     """Run (or resume) a campaign into ``out_dir``.
 
     Args:
@@ -646,5 +647,5 @@ def run_campaign(
     with xr.open_dataset(cases_path, engine=storage.ENGINE) as f:
         ds = f.load()
     summary = json.loads((out / storage.SUMMARY_FILE).read_text())
-    return CampaignResult(out, out / storage.CONFIG_FILE, cases_path, out / storage.SUMMARY_FILE,
+    return CampaignRun(out, out / storage.CONFIG_FILE, cases_path, out / storage.SUMMARY_FILE,
                           ds, summary, len(tasks), len(done))
