@@ -19,17 +19,12 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
-from rhoguide._plotting import (
-    DPI,
-    new_figure,
-    plot_density_error,
-    plot_loss_curves,
-    save_figure,
-)
+from rhoguide._plotting import DPI, new_figure, save_figure
 from rhoguide.atmosphere.exponential import EXPONENTIAL_RHO0, EXPONENTIAL_SCALE_HEIGHT
 from rhoguide.campaign.summary import WITHIN_RADIUS_M, landed_mask
 from rhoguide.constants import KM
 from rhoguide.evaluation.paper import method_label
+from rhoguide.learning.figures import plot_density_error, plot_loss_curves
 
 PathArg = str | PathLike[str]
 Results = Mapping[str, xr.Dataset] | xr.Dataset

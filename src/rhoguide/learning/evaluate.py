@@ -358,14 +358,14 @@ def _r_mars() -> float:
 
 
 def plot_error(ev: DensityEvaluation, trajectories_alt_m: np.ndarray, path: Path) -> Path:
-    """Fig. 6: contour + slices (``rhoguide._plotting.plot_density_error``)."""
+    """Fig. 6: contour + slices (``rhoguide.learning.figures.plot_density_error``)."""
     gs_step = int(ev.extra.get("median_guidance_start_step", -1))
     # the last slice: the latest step at which at least half of the cases are still in flight
     # (beyond it the mean is over a handful of cases and says little)
     enough = ev.count >= max(1.0, 0.5 * float(ev.count.max(initial=0)))
     last = int(np.max(np.flatnonzero(enough))) if enough.any() else 0
     slices = sorted({0, max(gs_step, 0), last // 2, last})
-    from rhoguide._plotting import plot_density_error
+    from rhoguide.learning.figures import plot_density_error
 
     return plot_density_error(
         ev.error_pct, ev.step_index, ev.altitude_m, path,

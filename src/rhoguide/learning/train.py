@@ -297,8 +297,8 @@ def _set_rng_state(gen: torch.Generator, state: dict[str, Any]) -> None:
 
 
 def plot_losses(train_loss: list[float], val_loss: list[float], path: Path) -> Path | None:
-    """Fig. 5: the loss curves (``rhoguide._plotting.plot_loss_curves``)."""
-    from rhoguide._plotting import plot_loss_curves
+    """Fig. 5: the loss curves (``rhoguide.learning.figures.plot_loss_curves``)."""
+    from rhoguide.learning.figures import plot_loss_curves
 
     return plot_loss_curves(train_loss, val_loss, path)
 
