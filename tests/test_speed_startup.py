@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -50,13 +51,19 @@ def test_local_results_do_not_depend_on_who_flies_a_chunk(tmp_path):
 
 
 def test_kept_workers_serve_every_campaign_inside(tmp_path, monkeypatch):
-    # slow chunks, so that the workers are ready before the first campaign ends
+    # slow chunks: the first campaign's 20 chunks start both workers (4 chunks per worker)
     monkeypatch.setenv("RHOGUIDE_TEST_CHUNK_SLEEP", "0.3")
     with keep_workers():
         first = run_campaign(_config(tmp_path, cases=40, chunk_size=2), tmp_path / "a",
                              backend="local", workers=2, progress=False, chunk_fn=pid_chunk)
         assert _local.kept_workers() == 2
-        kept = _local._Kept.pool.ready
+        pool = _local._Kept.pool
+        # on a loaded machine the workers may still be importing when the campaign ends:
+        # wait for them (a worker's start-up took up to 20 s at load 7)
+        deadline = time.monotonic() + 180
+        while pool.poll() < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        kept = set(pool.ready)
         assert len(kept) == 2 and os.getpid() not in kept
         second = run_campaign(_config(tmp_path, cases=8, chunk_size=2), tmp_path / "b",
                               backend="local", workers=2, progress=False, chunk_fn=pid_chunk)
