@@ -35,8 +35,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from reference import fly_reference  # noqa: E402
 
+from rhoguide.campaign.config import CampaignConfig  # noqa: E402
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table  # noqa: E402
-from rhoguide.campaign.runner import CampaignConfig, run_campaign, truth_site  # noqa: E402
+from rhoguide.campaign.runner import run_campaign  # noqa: E402
+from rhoguide.campaign.truth import truth_site  # noqa: E402
 from rhoguide.estimators import make_estimator  # noqa: E402
 from rhoguide.guidance.fnpeg import GuidanceConfig  # noqa: E402
 from rhoguide.mission import Mission  # noqa: E402

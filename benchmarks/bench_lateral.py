@@ -22,8 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from rhoguide.campaign.config import CampaignConfig
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
-from rhoguide.campaign.runner import CampaignConfig, run_campaign, truth_site
+from rhoguide.campaign.runner import run_campaign
+from rhoguide.campaign.truth import truth_site
 from rhoguide.estimators.classical import OracleEstimator
 from rhoguide.guidance.fnpeg import FNPEG, GuidanceConfig
 from rhoguide.mission import Mission

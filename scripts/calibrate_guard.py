@@ -15,7 +15,8 @@ import tempfile
 import numpy as np
 import xarray as xr
 
-from rhoguide.campaign.runner import CampaignConfig, run_campaign
+from rhoguide.campaign.config import CampaignConfig
+from rhoguide.campaign.runner import run_campaign
 
 
 def main() -> None:

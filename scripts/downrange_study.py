@@ -7,17 +7,21 @@ Flies the first N paper-dispersion cases of seed 7 with GuidanceConfig(**GUIDANC
 FNPEG.command to record the onboard log-density error over the altitudes still to be flown,
 and prints its correlation with the final downrange, the sigma0 saturation in the last 20 s and
 the final altitude."""
-import sys, json
+import json
+import sys
 from dataclasses import replace
+
 import numpy as np
+
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
-from rhoguide.campaign.runner import truth_site
+from rhoguide.campaign.truth import truth_site
+from rhoguide.constants import DEG, R_MARS
 from rhoguide.estimators import make_estimator
 from rhoguide.guidance import fnpeg as F
 from rhoguide.mission import Mission
 from rhoguide.simulation import simulate
 from rhoguide.vehicle import Vehicle
-from rhoguide.constants import R_MARS, DEG
+
 n = int(sys.argv[1]); est = sys.argv[2]; kw = json.loads(sys.argv[3])
 spec = DispersionSpec.paper(); site = truth_site(Mission())
 tabs = [truth_table(draw(spec, 7, i), spec, *site) for i in range(n)]

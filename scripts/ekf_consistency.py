@@ -32,7 +32,7 @@ from scipy import stats
 
 from rhoguide.atmosphere import ONBOARD_GRID
 from rhoguide.campaign.dispersions import draw, parse_dispersions, truth_table
-from rhoguide.campaign.runner import truth_site
+from rhoguide.campaign.truth import truth_site
 from rhoguide.constants import DEG, R_MARS
 from rhoguide.estimators import make_estimator
 from rhoguide.estimators.kalman import KalmanEstimator

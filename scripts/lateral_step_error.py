@@ -18,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
-from rhoguide.campaign.runner import truth_site
+from rhoguide.campaign.truth import truth_site
 from rhoguide.constants import R_MARS
 from rhoguide.estimators.base import EstimatorContext
 from rhoguide.estimators.classical import OracleEstimator

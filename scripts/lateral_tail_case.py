@@ -18,7 +18,7 @@ import sys
 from dataclasses import replace
 
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
-from rhoguide.campaign.runner import truth_site
+from rhoguide.campaign.truth import truth_site
 from rhoguide.constants import DEG, R_MARS
 from rhoguide.estimators import make_estimator
 from rhoguide.guidance import fnpeg

@@ -197,7 +197,7 @@ def test_one_status_spelling() -> None:
     names = Status.names()
     assert names[int(Status.SKIP_OUT)] == "skip_out"
     assert all(n.isidentifier() and n == n.lower() for n in names.values())
-    from rhoguide.campaign.runner import _status_attrs
+    from rhoguide.campaign.schema import _status_attrs
 
     assert _status_attrs()["flag_meanings"].split() == [names[c] for c in sorted(names)]
 

@@ -112,7 +112,7 @@ def test_non_json_metadata_is_named_not_fatal(pt_arrays, tmp_path):
 
 def _fly_cases(**options):
     from rhoguide.campaign.dispersions import DispersionSpec, draw_many, truth_table
-    from rhoguide.campaign.runner import truth_site
+    from rhoguide.campaign.truth import truth_site
     from rhoguide.guidance.fnpeg import GuidanceConfig
     from rhoguide.mission import Mission
     from rhoguide.sensors import NoiseModel

@@ -10,7 +10,7 @@ import pytest
 
 from rhoguide.atmosphere.base import AtmosphereTable
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
-from rhoguide.campaign.runner import nominal_truth, truth_site
+from rhoguide.campaign.truth import nominal_truth, truth_site
 from rhoguide.errors import ConfigError
 from rhoguide.estimators import make_estimator
 from rhoguide.estimators.guard import GuardConfig, GuardedEstimator

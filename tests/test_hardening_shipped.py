@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from rhoguide.campaign.dispersions import DispersionSpec, draw_many, truth_table
-from rhoguide.campaign.runner import truth_site
+from rhoguide.campaign.truth import truth_site
 from rhoguide.estimators import make_estimator
 from rhoguide.guidance.fnpeg import GuidanceConfig
 from rhoguide.learning.estimator import DEFAULT_CHECKPOINT

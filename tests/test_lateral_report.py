@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 import xarray as xr
 
-from rhoguide.campaign.runner import CampaignConfig, run_campaign
+from rhoguide.campaign.config import CampaignConfig
+from rhoguide.campaign.runner import run_campaign
 from rhoguide.evaluation import tables
 from rhoguide.learning.estimator import DEFAULT_CHECKPOINT
 

@@ -24,8 +24,10 @@ from typing import Any
 import numpy as np
 
 from rhoguide._io import write_json_atomic, write_text_atomic
+from rhoguide.campaign.config import CampaignConfig
 from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions
-from rhoguide.campaign.runner import CampaignConfig, nominal_truth, run_campaign
+from rhoguide.campaign.runner import run_campaign
+from rhoguide.campaign.truth import nominal_truth
 from rhoguide.errors import ConfigError
 
 #: What flies beside the model under test.

@@ -29,8 +29,10 @@ import numpy as np
 import xarray as xr
 
 from rhoguide._io import write_json_atomic
+from rhoguide.campaign.config import CampaignConfig
 from rhoguide.campaign.executors import keep_workers
-from rhoguide.campaign.runner import CampaignConfig, nominal_truth, run_campaign, truth_site
+from rhoguide.campaign.runner import run_campaign
+from rhoguide.campaign.truth import nominal_truth, truth_site
 from rhoguide.errors import ConfigError
 from rhoguide.learning.curriculum import CurriculumConfig, run_curriculum
 from rhoguide.learning.train import TrainConfig

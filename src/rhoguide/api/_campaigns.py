@@ -18,8 +18,8 @@ if TYPE_CHECKING:
     import xarray as xr
     from matplotlib.figure import Figure
 
+    from rhoguide.campaign.config import CampaignConfig
     from rhoguide.campaign.entry import EntryDispersions
-    from rhoguide.campaign.runner import CampaignConfig
     from rhoguide.campaign.summary import DeployBox, Summary
     from rhoguide.guidance.fnpeg import GuidanceConfig
     from rhoguide.mission import Mission
@@ -93,7 +93,7 @@ def load_campaign(path: str | os.PathLike[str]) -> CampaignResult:
     """The :class:`CampaignResult` of a finished campaign directory (or its ``cases.nc``)."""
     import xarray as xr
 
-    from rhoguide.campaign.runner import CampaignConfig
+    from rhoguide.campaign.config import CampaignConfig
 
     p = Path(path)
     out_dir = p.parent if p.is_file() else p

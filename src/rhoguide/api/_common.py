@@ -17,7 +17,7 @@ def nominal_atmosphere(dispersions: str = "paper", mission: Mission | None = Non
     theirs (the middle of the mission's track): the centre of each uniform range with no
     random perturbation; for ``gram:PATH`` the mean profile of profile 0. What ``fly`` flies
     with ``atmosphere="mars"`` and no seed, and what ``gamma0_deg="auto"`` trims against."""
-    from rhoguide.campaign.runner import nominal_truth
+    from rhoguide.campaign.truth import nominal_truth
 
     return nominal_truth(dispersions, mission)
 
@@ -27,7 +27,7 @@ def dispersed_atmosphere(seed: int, case: int = 0, dispersions: str = "paper",
     """The truth atmosphere of case ``case`` of a campaign with seed ``seed`` and
     ``dispersions``: exactly what that campaign case flies."""
     from rhoguide.campaign.dispersions import draw, parse_dispersions, truth_table
-    from rhoguide.campaign.runner import truth_site
+    from rhoguide.campaign.truth import truth_site
     from rhoguide.mission import Mission
 
     _check_index("seed", seed)

@@ -81,7 +81,7 @@ class Flight:
     def cases(self) -> xr.Dataset:
         """The flight as a one-case Dataset of the campaign schema (``cases.nc``)."""
         from rhoguide.campaign.dispersions import CaseParams
-        from rhoguide.campaign.runner import result_to_dataset
+        from rhoguide.campaign.schema import result_to_dataset
 
         params = CaseParams(0, float("nan"), float("nan"), -1, float("nan"), -1, 0)
         return result_to_dataset([params], self.result)

@@ -22,6 +22,7 @@ import sys as _sys
 import types as _types
 from typing import Any as _Any
 
+from rhoguide.campaign.config import CampaignConfig
 from rhoguide.campaign.dispersions import (
     CaseParams,
     DispersionSpec,
@@ -31,19 +32,10 @@ from rhoguide.campaign.dispersions import (
     truth_table,
 )
 from rhoguide.campaign.executors import BACKENDS, CampaignInterrupted, ChunkFailed, execute
-from rhoguide.campaign.runner import (
-    TARGET_ALTITUDES,
-    CampaignConfig,
-    CampaignRun,
-    ChunkTask,
-    chunk_tasks,
-    params_dataset,
-    result_to_dataset,
-    run_campaign,
-    run_chunk,
-    truth_site,
-)
+from rhoguide.campaign.runner import CampaignRun, ChunkTask, chunk_tasks, run_campaign, run_chunk
+from rhoguide.campaign.schema import TARGET_ALTITUDES, params_dataset, result_to_dataset
 from rhoguide.campaign.storage import check_resume, finished_chunks, merge, write_shard
+from rhoguide.campaign.truth import truth_site
 
 __all__ = [
     "BACKENDS",

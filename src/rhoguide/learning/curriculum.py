@@ -39,8 +39,9 @@ import xarray as xr
 
 from rhoguide._environment import ENVIRONMENT_FILE, write_environment
 from rhoguide._io import write_json_atomic
+from rhoguide.campaign.config import CampaignConfig
 from rhoguide.campaign.executors import keep_workers
-from rhoguide.campaign.runner import CampaignConfig, run_campaign
+from rhoguide.campaign.runner import run_campaign
 from rhoguide.learning.dataset import build_dataset, open_dataset, save_dataset
 from rhoguide.learning.train import TrainConfig, train
 

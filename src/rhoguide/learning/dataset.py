@@ -28,7 +28,7 @@ import xarray as xr
 import rhoguide
 from rhoguide._io import atomic_path
 from rhoguide.atmosphere.exponential import EXPONENTIAL_RHO0, EXPONENTIAL_SCALE_HEIGHT
-from rhoguide.campaign.runner import TARGET_ALTITUDES
+from rhoguide.campaign.schema import TARGET_ALTITUDES
 from rhoguide.sensors import FEATURES, N_FEATURES, NoiseModel
 
 #: LSTM target altitudes: 4..80 km every 2 km (39 values), paper s. IV.B.

@@ -97,7 +97,7 @@ def _rpscale(ds: xr.Dataset) -> np.ndarray | float | None:
     except (TypeError, ValueError):
         found = None
     if found is None:
-        from rhoguide.campaign.runner import CampaignConfig
+        from rhoguide.campaign.config import CampaignConfig
         from rhoguide.errors import ConfigError
 
         try:
@@ -114,7 +114,8 @@ def dispersion_prior(ds: xr.Dataset) -> Any:
     ``source_config``), or None when that is not the built-in model with uniform dust and wave
     dispersions (MarsGRAM profiles, no perturbation, no config)."""
     from rhoguide.atmosphere.posterior import DispersionPrior
-    from rhoguide.campaign.runner import CampaignConfig, truth_site
+    from rhoguide.campaign.config import CampaignConfig
+    from rhoguide.campaign.truth import truth_site
     from rhoguide.errors import ConfigError
 
     try:
