@@ -6,7 +6,7 @@ start beside the LSTM and the ideal estimator.
         [--gamma0-deg X] --out results.json
 
 Cases are the campaign's own draws (``campaign.dispersions.draw``: case i from (seed, i)), with
-their noise seeds, the truth realised at ``campaign.runner.truth_site``. Each case flies the
+their noise seeds, the truth realised at ``campaign.truth.truth_site``. Each case flies the
 ``ekf`` in the loop; every ``--every`` 1 Hz updates after the filter starts, a snapshot keeps
 the state, its covariance, the predicted ln rho on ONBOARD_GRID and its 1-sigma bands.
 

@@ -36,7 +36,7 @@ class CampaignResult:
     """A finished campaign: its config, per-case results and stored summary.
 
     Attributes:
-        config: the resolved :class:`~rhoguide.campaign.runner.CampaignConfig`.
+        config: the resolved :class:`~rhoguide.campaign.config.CampaignConfig`.
         cases: per-case Dataset (dim and coordinate ``case``; the ``cases.nc`` schema of
             docs/architecture.md), in memory.
         stored: the ``summary.json`` dict.

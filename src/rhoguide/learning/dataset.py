@@ -32,7 +32,7 @@ from rhoguide.campaign.schema import TARGET_ALTITUDES
 from rhoguide.sensors import FEATURES, N_FEATURES, NoiseModel
 
 #: LSTM target altitudes: 4..80 km every 2 km (39 values), paper s. IV.B.
-#: The LSTM's target altitudes [m]: the campaign's grid (``campaign.runner.TARGET_ALTITUDES``).
+#: The LSTM's target altitudes [m]: the campaign's grid (``campaign.schema.TARGET_ALTITUDES``).
 TARGET_ALTITUDES_M: np.ndarray = TARGET_ALTITUDES
 N_TARGETS: int = TARGET_ALTITUDES_M.size
 
