@@ -37,6 +37,7 @@ from rhoguide.evaluation import (
     plot_range_histogram,
     relative_change,
     status_names,
+    stopping_rule,
     summarize,
     write_environment,
     write_report,
@@ -282,6 +283,12 @@ def test_relative_change_and_stopping_rule() -> None:
     far = Summary(1.02, 0.90, 0.0, 3.0, 0.9, 10, 10, {"landed": 10})
     assert curriculum_converged(base, near)
     assert not curriculum_converged(base, far)
+    # the rule the curriculum runs (learning.curriculum calls stopping_rule): the same decision
+    d_mu, d_sigma, ok = stopping_rule(1.0, 1.0, 1.02, 0.98)
+    assert (d_mu, d_sigma, ok) == (pytest.approx(0.02), pytest.approx(0.02), True)
+    assert stopping_rule(1.0, 1.0, 1.02, 0.90)[2] is False
+    assert stopping_rule(0.0, 0.0, 0.0, 0.0)[2] is True  # nothing changed: settled
+    assert stopping_rule(math.nan, 1.0, 1.0, 1.0)[2] is False  # a failed campaign never settles
 
 
 def test_load_results_concatenates_shards(tmp_path: Path) -> None:

@@ -405,13 +405,21 @@ def relative_change(prev: float, cur: float) -> float:
     return abs(cur - prev) / abs(prev)
 
 
+def stopping_rule(prev_mean: float, prev_std: float, mean: float, std: float,
+                  tolerance: float = CURRICULUM_TOLERANCE) -> tuple[float, float, bool]:
+    """The paper's stopping rule (Alg. 1): ``(delta_mu, delta_sigma, converged)``, converged
+    when the relative change of the miss mean and of its std (:func:`relative_change`) are
+    both <= ``tolerance``. The one definition: ``learning.curriculum`` runs it."""
+    d_mu = relative_change(prev_mean, mean)
+    d_sigma = relative_change(prev_std, std)
+    return d_mu, d_sigma, bool(d_mu <= tolerance and d_sigma <= tolerance)
+
+
 def curriculum_converged(
     prev: Summary, cur: Summary, tolerance: float = CURRICULUM_TOLERANCE
 ) -> bool:
-    """The paper's stopping rule: relative change of mean and of std both <= ``tolerance``."""
-    d_mu = relative_change(prev.mean_km, cur.mean_km)
-    d_sigma = relative_change(prev.std_km, cur.std_km)
-    return bool(d_mu <= tolerance and d_sigma <= tolerance)
+    """:func:`stopping_rule` between two campaign summaries."""
+    return stopping_rule(prev.mean_km, prev.std_km, cur.mean_km, cur.std_km, tolerance)[2]
 
 
 def load_results(paths: str | PathLike[str] | Sequence[str | PathLike[str]]) -> xr.Dataset:

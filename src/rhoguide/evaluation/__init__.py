@@ -1,6 +1,7 @@
 """Evaluation: statistics, tables, figures and reports from stored campaign results only.
 
-Nothing here simulates or imports simulation, campaign or learning code.
+Nothing here simulates: it reads what campaigns stored (their statistics are
+``campaign.summary``'s, re-exported here) and draws figures, the learning stage's among them.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from rhoguide.campaign.summary import (
     relative_change,
     status_counts,
     status_names,
+    stopping_rule,
     summarize,
     summarize_all,
 )
@@ -78,6 +80,7 @@ __all__ = [
     "relative_change",
     "status_counts",
     "status_names",
+    "stopping_rule",
     "summarize",
     "summarize_all",
     "write_environment",

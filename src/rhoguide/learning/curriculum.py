@@ -42,6 +42,7 @@ from rhoguide._io import write_json_atomic
 from rhoguide.campaign.config import CampaignConfig
 from rhoguide.campaign.executors import keep_workers
 from rhoguide.campaign.runner import run_campaign
+from rhoguide.campaign.summary import CURRICULUM_TOLERANCE, relative_change, stopping_rule
 from rhoguide.learning.dataset import build_dataset, open_dataset, save_dataset
 from rhoguide.learning.train import TrainConfig, train
 
@@ -65,7 +66,7 @@ class CurriculumConfig:
     retrain_epochs: int = 500
     max_iterations: int = 15
     min_iterations: int = 2
-    tolerance: float = 0.03
+    tolerance: float = CURRICULUM_TOLERANCE
     dispersions: str = "paper"
     chunk_size: int = 50
     keep_previous: bool = False
@@ -102,10 +103,6 @@ def _dataset_for(campaign_dir: Path, path: Path, seed: int) -> Path:
     return path
 
 
-def _relative_change(prev: float, cur: float) -> float:
-    return abs(cur - prev) / abs(prev) if prev else float("inf")
-
-
 #: Bootstrap resamples of ``paired_change``.
 BOOTSTRAP: int = 400
 
@@ -123,8 +120,8 @@ def paired_change(prev: np.ndarray, cur: np.ndarray, seed: int = 0) -> dict[str,
     idx = np.random.default_rng(seed).integers(0, prev.size, (BOOTSTRAP, prev.size))
     pm, cm = prev[idx].mean(axis=1), cur[idx].mean(axis=1)
     ps, cs = prev[idx].std(axis=1), cur[idx].std(axis=1)
-    return {"delta_mean": _relative_change(prev.mean(), cur.mean()),
-            "delta_std": _relative_change(prev.std(), cur.std()),
+    return {"delta_mean": relative_change(prev.mean(), cur.mean()),
+            "delta_std": relative_change(prev.std(), cur.std()),
             "se_delta_mean": float(np.std((cm - pm) / pm)),
             "se_delta_std": float(np.std((cs - ps) / ps))}
 
@@ -233,14 +230,14 @@ def _run(config: CurriculumConfig, out: Path, workers: int | None, backend: str,
                                   "within_2km": summary["within_2km"],
                                   "flown_with": str(model_path), "model": None}
         if prev_stats is not None:
-            dm = _relative_change(prev_stats[0], mean)
-            dsd = _relative_change(prev_stats[1], std)
+            dm, dsd, settled = stopping_rule(prev_stats[0], prev_stats[1], mean, std,
+                                             config.tolerance)
             record.update(delta_mean=dm, delta_std=dsd)
             if config.common_draws and prev_miss is not None and prev_miss.shape == miss.shape:
                 pc = paired_change(prev_miss, miss, seed=k)
                 record.update(se_delta_mean=pc["se_delta_mean"],
                               se_delta_std=pc["se_delta_std"], paired=True)
-            if dm <= config.tolerance and dsd <= config.tolerance and k >= config.min_iterations:
+            if settled and k >= config.min_iterations:
                 converged = True
         change = ""
         if "se_delta_mean" in record:
