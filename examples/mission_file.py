@@ -20,8 +20,8 @@ from pathlib import Path
 
 import rhoguide
 from rhoguide.constants import DEG
-from rhoguide.guidance.trim import trim_gamma0
 from rhoguide.missionfile import default_toml, load_config, write_gamma0
+from rhoguide.trim import trim_gamma0
 
 out = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
 out.mkdir(parents=True, exist_ok=True)

@@ -15,9 +15,9 @@ from rhoguide.errors import ConfigError
 from rhoguide.estimators import make_estimator
 from rhoguide.estimators.guard import GuardConfig, GuardedEstimator
 from rhoguide.guidance.fnpeg import GuidanceConfig
-from rhoguide.guidance.trim import trim_gamma0
 from rhoguide.mission import Mission
 from rhoguide.simulation import simulate
+from rhoguide.trim import trim_gamma0
 from rhoguide.vehicle import Vehicle
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "marsgram"

@@ -21,9 +21,9 @@ from rhoguide.estimators.classical import (
 from rhoguide.frames import great_circle
 from rhoguide.guidance._predictor import predict_planar, predict_rotating, solve_batch
 from rhoguide.guidance.fnpeg import FNPEG, GuidanceConfig
-from rhoguide.guidance.trim import trim_gamma0
 from rhoguide.mission import Mission
 from rhoguide.simulation import Status, simulate
+from rhoguide.trim import trim_gamma0
 from rhoguide.vehicle import Vehicle
 
 MISSION, VEHICLE, CONFIG = Mission(), Vehicle(), GuidanceConfig()

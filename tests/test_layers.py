@@ -11,16 +11,14 @@ ROOT = Path(__file__).resolve().parents[1] / "src" / "rhoguide"
 LAYERS: dict[str, int] = {
     "constants": 0, "errors": 0, "_io": 0, "frames": 0, "vehicle": 0, "mission": 0,
     "atmosphere": 1, "dynamics": 2, "sensors": 3, "estimators": 4, "guidance": 5,
-    "simulation": 6, "campaign": 7, "learning": 8, "evaluation": 9, "_plotting": 0,
+    "simulation": 6, "campaign": 7, "trim": 7, "learning": 8, "evaluation": 9, "_plotting": 0,
     "reproduce": 10, "generalize": 10, "missionfile": 10, "api": 11, "cli": 12, "__init__": 12,
     "_environment": 0,
 }
 
 #: Upward imports that exist today and are scheduled to go (the library refactor); the test
 #: fails on any new one, and on any of these once it is gone (so the list cannot go stale).
-KNOWN_DEBT: set[tuple[str, str]] = {
-    ("guidance/trim", "rhoguide.simulation"),
-}
+KNOWN_DEBT: set[tuple[str, str]] = set()
 
 
 def upward_imports() -> set[tuple[str, str]]:

@@ -104,7 +104,7 @@ def generalize(
             raise ConfigError(f"--sources: {src!r} is not a gram:PATH source")
         available = gram_profile_count(spec)
         n = available if cases is None else min(int(cases), available)
-        from rhoguide.guidance.trim import trim_gamma0
+        from rhoguide.trim import trim_gamma0
 
         gamma0 = float(trim_gamma0(nominal_truth(spec.name)).gamma0)
         tag = source_name(spec.name)

@@ -301,7 +301,6 @@ def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
     write ``out/model.pt`` and ``out/bands.json`` (in-sample coverage, and with two or more
     real sources their leave-one-source-out coverage)."""
     from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions
-    from rhoguide.guidance.trim import trim_gamma0
     from rhoguide.learning.dataset import build_dataset
     from rhoguide.learning.model import load_checkpoint
     from rhoguide.learning.uncertainty import (
@@ -311,6 +310,7 @@ def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
         save_banded,
         spread_samples,
     )
+    from rhoguide.trim import trim_gamma0
 
     plan = [(n, d, s, None) for n, d, s in BAND_SOURCES]
     for src in sources:

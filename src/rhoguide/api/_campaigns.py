@@ -245,7 +245,7 @@ def campaign(
         if gamma0_deg.strip().lower() != "auto":
             raise ConfigError(f"gamma0_deg = {gamma0_deg!r}: give degrees in [-60, 0] or 'auto'")
         from rhoguide.api._common import nominal_atmosphere
-        from rhoguide.guidance.trim import trim_gamma0
+        from rhoguide.trim import trim_gamma0
 
         if log is not None:
             log(f"trimming gamma0 on the nominal atmosphere of {spec.name} ...")

@@ -273,7 +273,7 @@ def fly(
     if isinstance(gamma0_deg, str):
         if gamma0_deg.strip().lower() != "auto":
             raise ConfigError(f"gamma0_deg = {gamma0_deg!r}: give degrees in [-60, 0] or 'auto'")
-        from rhoguide.guidance.trim import trim_gamma0
+        from rhoguide.trim import trim_gamma0
 
         mission = mission.with_gamma0(trim_gamma0(truth, mission, vehicle, guidance).gamma0)
     elif gamma0_deg is not None:

@@ -143,7 +143,7 @@ def trim(
     the reference mission or the --config file's mission, vehicle and guidance."""
     from rhoguide.api import nominal_atmosphere
     from rhoguide.errors import check_range
-    from rhoguide.guidance.trim import trim_gamma0
+    from rhoguide.trim import trim_gamma0
 
     check_range("--target-sigma0", target_sigma0, 0.0, 180.0, "deg")
     lo_hi = _parse_bracket(bracket)
