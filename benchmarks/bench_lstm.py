@@ -19,9 +19,9 @@ import numpy as np
 import torch
 
 from rhoguide.learning.inference import NumpyLSTMStepper, TorchLSTMStepper
+from rhoguide.learning.losses import sequence_loss
 from rhoguide.learning.model import DensityLSTM
 from rhoguide.learning.presets import PRESETS
-from rhoguide.learning.train import sequence_loss
 
 
 def _model(

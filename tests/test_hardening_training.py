@@ -16,13 +16,9 @@ import pytest
 import torch
 
 from rhoguide.learning.dataset import build_dataset, synthetic_cases
+from rhoguide.learning.losses import clip_gradients
 from rhoguide.learning.model import load_checkpoint
-from rhoguide.learning.train import (
-    RESUME_MUST_MATCH,
-    TrainConfig,
-    clip_gradients,
-    train,
-)
+from rhoguide.learning.train import RESUME_MUST_MATCH, TrainConfig, train
 
 TINY = TrainConfig(epochs=1, batch_size=16, hidden=16, layers=2, dropout=0.2, n_train=48,
                    n_val=16, seed=7, device="cpu")
@@ -104,15 +100,15 @@ def _same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
 def test_loss_weighting_reaches_training_and_validation(ds, tmp_path):
     """The validation loss reported is the information-weighted loss of the trained model, and
     the weights differ from a run whose training loss alone is uniform."""
+    from rhoguide.learning.batching import evaluate_loss, prepare_split
     from rhoguide.learning.dataset import split
-    from rhoguide.learning.train import _prepare, evaluate_loss
 
     cfg = replace(TINY, loss_weighting="information")
     r = train(ds, cfg, tmp_path, progress=False)
     _, va, _ = split(ds, cfg.n_train, cfg.n_val, None, cfg.seed)
     cpu = torch.device("cpu")
-    weighted = evaluate_loss(r.model, _prepare(r.model, va, cpu, "information"))
-    uniform = evaluate_loss(r.model, _prepare(r.model, va, cpu, "uniform"))
+    weighted = evaluate_loss(r.model, prepare_split(r.model, va, cpu, "information"))
+    uniform = evaluate_loss(r.model, prepare_split(r.model, va, cpu, "uniform"))
     # the same model and data evaluated again: equal to float64 summation round-off
     assert r.history["val_loss"][-1] == pytest.approx(weighted, rel=1e-9)
     assert abs(weighted - uniform) > 1e-3 * uniform

@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from rhoguide.constants import R_MARS
+from rhoguide.learning.batching import prepare_split
 from rhoguide.learning.dataset import (
     TARGET_ALTITUDES_M,
     build_dataset,
@@ -29,8 +30,9 @@ from rhoguide.learning.dataset import (
     synthetic_cases,
 )
 from rhoguide.learning.inference import NumpyLSTMStepper, TorchLSTMStepper
+from rhoguide.learning.losses import sequence_loss
 from rhoguide.learning.model import DensityLSTM, load_checkpoint, save_checkpoint
-from rhoguide.learning.train import TrainConfig, _prepare, sequence_loss, train
+from rhoguide.learning.train import TrainConfig, train
 
 # A tiny network and schedule: the properties tested (determinism, resume, masking, loss going
 # down) do not depend on size.
@@ -276,7 +278,7 @@ def test_numpy_stepper_matches_full_sequence(ds, dtype, inputs, baseline):
 # -- training -------------------------------------------------------------------------------------
 def test_masking_ignores_padded_steps(ds):
     m = _model(ds)
-    data = _prepare(m, ds.isel(case=slice(0, 8)), torch.device("cpu"))
+    data = prepare_split(m, ds.isel(case=slice(0, 8)), torch.device("cpu"))
     t_max = int(data.lengths.max())
     x = data.x[:, :t_max].clone()
     pad = torch.arange(t_max)[None, :] >= data.lengths[:, None]
@@ -342,7 +344,7 @@ def test_short_training_reduces_loss(ds, tmp_path):
 
 
 def test_information_weighting(ds, tmp_path):
-    from rhoguide.learning.train import LOSS_WEIGHT_FLOOR, loss_weights
+    from rhoguide.learning.losses import LOSS_WEIGHT_FLOOR, loss_weights
 
     assert loss_weights(ds, "uniform") is None
     w = loss_weights(ds)
@@ -360,7 +362,7 @@ def test_information_weighting(ds, tmp_path):
         assert w[i, last, above].mean() > w[i, last, ~above].mean()
     # unit weights give the unweighted loss
     m = _model(ds)
-    data = _prepare(m, ds.isel(case=slice(0, 8)), torch.device("cpu"))
+    data = prepare_split(m, ds.isel(case=slice(0, 8)), torch.device("cpu"))
     with torch.no_grad():
         pred = m.normalised_forward(data.x)
         ones = torch.ones(pred.shape)

@@ -103,10 +103,11 @@ def train_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON (no progress bar)")] = False,  # noqa: E501
 ) -> None:
     """Train the density LSTM; writes OUT/last.pt, OUT/best.pt, OUT/history.json, OUT/loss.png."""
+    from rhoguide.learning.losses import LOSS_WEIGHTINGS
     from rhoguide.learning.measured import BASELINES
     from rhoguide.learning.model import INPUTS
     from rhoguide.learning.presets import get_preset
-    from rhoguide.learning.train import LOSS_WEIGHTINGS, train
+    from rhoguide.learning.train import train
 
     if inputs is not None and inputs not in INPUTS:
         raise ConfigError(f"--inputs = {inputs!r}: allowed {', '.join(INPUTS)}")

@@ -7,9 +7,9 @@ each epoch the training cases are sorted by length (ties broken at random), cut 
 mini-batches, each batch is truncated to its longest sequence, and the batch order is shuffled.
 Packed sequences (``pack_padded_sequence``) give the same loss but were measured 17x slower on
 CPU with torch 2.13 (docs/design.md s.5), so they are not used. Because the LSTM is causal, the
-padded
-steps (which come after every valid step) never influence a valid output; the mask removes
-them from the loss.
+padded steps (which come after every valid step) never influence a valid output; the mask
+removes them from the loss. The loss is ``learning.losses``, the batching
+``learning.batching``; this module is the loop: configuration, epochs, checkpoints, resume.
 """
 
 from __future__ import annotations
@@ -23,13 +23,24 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 import xarray as xr
 
 from rhoguide._environment import ENVIRONMENT_FILE, write_environment
 from rhoguide._io import write_json_atomic
+from rhoguide.learning.batching import (
+    evaluate_loss,
+    length_batches,
+    prepare_split,
+    take_batch,
+)
 from rhoguide.learning.dataset import open_dataset, split
+from rhoguide.learning.losses import (
+    CLIP_MODES,
+    LOSS_WEIGHTINGS,
+    clip_gradients,
+    sequence_loss,
+)
 from rhoguide.learning.measured import BASELINES
 from rhoguide.learning.model import (
     INPUTS,
@@ -39,17 +50,6 @@ from rhoguide.learning.model import (
     save_checkpoint,
 )
 
-#: Loss weightings of ``TrainConfig.loss_weighting``.
-LOSS_WEIGHTINGS: tuple[str, ...] = ("uniform", "information")
-#: Floor added to the conditional variance in the "information" weighting: caps an element's
-#: weight at 1/0.05 = 20x that of a target with no information (v = 1). 0.05 is about the
-#: bridge variance half-way between 1 Hz samples 0.8 km apart (L = 8.1 km), the closest the
-#: data's samples come at 60-80 km, so no element weighs more than the data can resolve.
-LOSS_WEIGHT_FLOOR: float = 0.05
-#: Gradient clipping rules of ``TrainConfig.clip``: "parameter" limits the L2 norm of each
-#: parameter tensor's gradient to ``clip_norm`` (the paper, s. IV.C); "global" limits the norm
-#: of all gradients stacked together (``torch.nn.utils.clip_grad_norm_``).
-CLIP_MODES: tuple[str, ...] = ("parameter", "global")
 #: ``TrainConfig`` fields that must match for ``train(resume=True)`` to continue a run: all that
 #: change the result. ``epochs`` may grow; ``device`` and ``num_threads`` change only speed.
 RESUME_MUST_MATCH: tuple[str, ...] = (
@@ -141,128 +141,6 @@ def resolve_device(device: str) -> torch.device:
     if device == "cuda" and not torch.cuda.is_available():
         raise RuntimeError("device 'cuda' requested but torch sees no CUDA device")
     return torch.device(device)
-
-
-def sequence_loss(
-    pred: torch.Tensor,
-    target: torch.Tensor,
-    lengths: torch.Tensor,
-    weight: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """Masked MSE: mean over the valid steps (t < length) and the outputs.
-
-    Padding + mask rather than packed sequences: packing was measured 17x slower for
-    ``nn.LSTM`` on this CPU (docs/design.md s.5), and batches grouped by length keep the padding
-    small.
-
-    Args:
-        pred: (B, T, M) normalised predictions at every step.
-        target: (B, M) normalised targets (the profile is the same at every step), or
-            (B, T, M) per-step targets (the corrections of a baseline model).
-        lengths: (B,) valid steps per sequence.
-        weight: optional (B, T, M) element weights; the loss is then the weighted mean
-            sum(w se) / sum(w) over the valid elements.
-    """
-    total, norm = _loss_terms(pred, target, lengths, weight)
-    return total / norm.clamp_min(1e-12)
-
-
-def _loss_terms(
-    pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor, weight: torch.Tensor | None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """(sum of the masked, weighted squared errors, its normaliser) of ``sequence_loss``:
-    valid steps (mean over outputs) without weights, sum of valid element weights with them."""
-    mask = torch.arange(pred.shape[1], device=pred.device)[None, :] < lengths[:, None]
-    zero = torch.zeros((), dtype=pred.dtype, device=pred.device)
-    tgt = target[:, None, :] if target.dim() == 2 else target[:, : pred.shape[1]]
-    sq = (pred - tgt) ** 2
-    if weight is None:
-        return torch.where(mask, sq.mean(dim=-1), zero).sum(), mask.sum().to(pred.dtype)
-    w = torch.where(mask[:, :, None], weight[:, : pred.shape[1]], zero)
-    return (w * sq).sum(), w.sum()
-
-
-@dataclass
-class _Split:
-    x: torch.Tensor  # (N, T, F) normalised float32, padding 0
-    y: torch.Tensor  # (N, M) normalised float32; (N, T, M) for a baseline model
-    lengths: torch.Tensor  # (N,) int64 (on device)
-    lengths_np: np.ndarray
-    w: torch.Tensor | None = None  # (N, T, M) loss weights, or None for uniform
-
-
-def loss_weights(ds: xr.Dataset, weighting: str = "information") -> np.ndarray | None:
-    """Element weights (case, step, target) of ``TrainConfig.loss_weighting`` (None: uniform).
-
-    Computed from the measured altitudes only (feature ``r``), never from the targets.
-    """
-    if weighting == "uniform":
-        return None
-    if weighting != "information":
-        raise ValueError(f"loss_weighting must be one of {LOSS_WEIGHTINGS}, got {weighting!r}")
-    from rhoguide.atmosphere import sampled_conditional_variance
-    from rhoguide.constants import R_MARS
-    from rhoguide.learning.dataset import TARGET_ALTITUDES_M
-
-    alt = np.asarray(ds["features"].values[..., 0], dtype=np.float64) - R_MARS
-    lengths = np.asarray(ds["length"].values).astype(np.int64)
-    alt = np.where(np.arange(alt.shape[1])[None, :] < lengths[:, None], alt, np.nan)
-    v = sampled_conditional_variance(TARGET_ALTITUDES_M, alt)
-    return (1.0 / (v + LOSS_WEIGHT_FLOOR)).astype(np.float32)
-
-
-def _prepare(
-    model: DensityLSTM, ds: xr.Dataset, device: torch.device, weighting: str = "uniform"
-) -> _Split:
-    feats = np.asarray(ds["features"].values, dtype=np.float64)
-    x = model.normalise_features(feats)
-    y = model.training_targets(feats, np.asarray(ds["eta"].values, dtype=np.float64))
-    lengths_np = np.asarray(ds["length"].values).astype(np.int64)
-    w = loss_weights(ds, weighting)
-    return _Split(x.to(device), y.to(device), torch.as_tensor(lengths_np, device=device),
-                  lengths_np, None if w is None else torch.as_tensor(w, device=device))
-
-
-def _batches(
-    lengths: np.ndarray, batch_size: int, gen: torch.Generator | None
-) -> Iterator[np.ndarray]:
-    """Mini-batches grouped by length; random tie-breaking and batch order when ``gen``."""
-    n = lengths.size
-    if gen is None:
-        order = np.argsort(lengths, kind="stable")
-    else:
-        keys = torch.rand(n, generator=gen, dtype=torch.float64).numpy()
-        order = np.lexsort((keys, lengths))
-    chunks = [order[i : i + batch_size] for i in range(0, n, batch_size)]
-    if gen is not None:
-        perm = torch.randperm(len(chunks), generator=gen).tolist()
-        chunks = [chunks[i] for i in perm]
-    yield from chunks
-
-
-def _batch(
-    data: _Split, idx: np.ndarray
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    t_max = int(data.lengths_np[idx].max())
-    it = torch.as_tensor(idx, device=data.x.device)
-    w = None if data.w is None else data.w[it, :t_max]
-    y = data.y[it] if data.y.dim() == 2 else data.y[it, :t_max]
-    return data.x[it, :t_max], y, data.lengths[it], w
-
-
-def evaluate_loss(model: DensityLSTM, data: _Split, batch_size: int = 256) -> float:
-    """Mean masked loss over a split, in eval mode, weighted by valid steps."""
-    was_training = model.training
-    model.eval()
-    total, steps = 0.0, 0
-    with torch.inference_mode():
-        for idx in _batches(data.lengths_np, batch_size, None):
-            x, y, ln, w = _batch(data, idx)
-            part, norm = _loss_terms(model.normalised_forward(x), y, ln, w)
-            total += float(part)
-            steps += float(norm)
-    model.train(was_training)
-    return total / max(steps, 1e-12)
 
 
 @contextlib.contextmanager
@@ -390,8 +268,8 @@ def train(
                 raise ValueError(f"{last_path} is at epoch {start}, beyond epochs "
                                  f"{config.epochs}: pass epochs >= {start}")
 
-        train_data = _prepare(model, tr, device, config.loss_weighting)
-        val_data = _prepare(model, va, device, config.loss_weighting)
+        train_data = prepare_split(model, tr, device, config.loss_weighting)
+        val_data = prepare_split(model, va, device, config.loss_weighting)
         split_info = {
             "seed": config.seed, "n_train": config.n_train, "n_val": config.n_val,
             "dataset_id": str(ds.attrs.get("dataset_id", "")),
@@ -413,8 +291,8 @@ def train(
                 t0 = time.perf_counter()
                 model.train()
                 total, steps = 0.0, 0
-                for idx in _batches(train_data.lengths_np, config.batch_size, gen):
-                    x, y, ln, w = _batch(train_data, idx)
+                for idx in length_batches(train_data.lengths_np, config.batch_size, gen):
+                    x, y, ln, w = take_batch(train_data, idx)
                     opt.zero_grad(set_to_none=True)
                     loss = sequence_loss(model.normalised_forward(x), y, ln, w)
                     loss.backward()
@@ -466,21 +344,6 @@ def train(
 #: Longest time between two redraws of ``loss.png`` during training, s.
 PLOT_EVERY_S: float = 60.0
 _TEMP_GLOBS: tuple[str, ...] = ("last.pt.*.tmp", "best.pt.*.tmp", ".history.json.*.tmp")
-
-
-def clip_gradients(params: Any, max_norm: float, mode: str = "parameter") -> None:
-    """Clip gradients in place (``TrainConfig.clip``): "parameter" scales each parameter's
-    gradient whose L2 norm exceeds ``max_norm`` down to it; "global" scales all of them by
-    one factor so that their joint norm is at most ``max_norm``."""
-    if mode == "global":
-        torch.nn.utils.clip_grad_norm_(params, max_norm)
-        return
-    if mode != "parameter":
-        raise ValueError(f"clip must be one of {CLIP_MODES}, got {mode!r}")
-    for p in params:
-        if p.grad is not None:
-            norm = torch.linalg.vector_norm(p.grad.detach())
-            p.grad.detach().mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))
 
 
 def _claim_folder(out: Path, resume: bool) -> None:
