@@ -83,6 +83,7 @@ def test_reproduce_predictive_stage_and_report(tmp_path: Path,
     ``PREDICTIVE_CASES`` of the comparison's draws; the report pairs each with its deadband
     campaign restricted to those cases; a finished campaign is not flown again."""
     import rhoguide.reproduce as rp
+    from rhoguide.reproduce.report import _predictive_section
 
     monkeypatch.setattr(rp, "PREDICTIVE_CASES", 2)
     preset = rp.StudyPreset("tiny", rp.PRESETS["quick"]().curriculum, compare_cases=3,
@@ -90,14 +91,14 @@ def test_reproduce_predictive_stage_and_report(tmp_path: Path,
     out = tmp_path / "study"
     for est in rp.PREDICTIVE_ESTIMATORS:
         _campaign(out / "compare" / est, est, "deadband", 3)
-    assert rp._predictive_section(out, preset) is None  # the stage has not run
+    assert _predictive_section(out, preset) is None  # the stage has not run
     rp._predictive_comparison(out, preset, DEFAULT_CHECKPOINT, None, "serial", None, False,
                               lambda s: None)
     for est in rp.PREDICTIVE_ESTIMATORS:
         stored = json.loads((out / "compare-predictive" / est / "config.json").read_text())
         assert stored["guidance"]["lateral"] == "predictive" and stored["cases"] == 2
         assert stored["seed"] == preset.compare_seed
-    section, summaries = rp._predictive_section(out, preset)
+    section, summaries = _predictive_section(out, preset)
     assert list(summaries) == ["fading-memory", "fading-memory, predictive", "lstm",
                                "lstm, predictive", "oracle", "oracle, predictive"]
     assert all(s["cases"] == 2 for s in summaries.values())  # deadband restricted to 2
