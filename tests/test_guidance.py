@@ -8,8 +8,7 @@ import pytest
 
 from rhoguide.atmosphere.base import ONBOARD_GRID
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
-from rhoguide.campaign.truth import truth_site
-from rhoguide.cli._core import nominal_truth
+from rhoguide.campaign.truth import nominal_truth, truth_site
 from rhoguide.constants import DEG, OMEGA_MARS, R_MARS, TIME_SCALE, VELOCITY_SCALE
 from rhoguide.dynamics import energy
 from rhoguide.estimators.base import OnboardDensity

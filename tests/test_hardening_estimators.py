@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from rhoguide.cli._core import nominal_truth
+from rhoguide.campaign.truth import nominal_truth
 from rhoguide.constants import ACTIVATION_LOAD
 from rhoguide.estimators.classical import FadingMemoryEstimator
 from rhoguide.guidance.fnpeg import GuidanceConfig

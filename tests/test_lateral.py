@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rhoguide.cli._core import nominal_truth
+from rhoguide.campaign.truth import nominal_truth
 from rhoguide.constants import DEG, R_MARS
 from rhoguide.errors import ConfigError
 from rhoguide.estimators.classical import OracleEstimator

@@ -25,14 +25,6 @@ from rhoguide.errors import ConfigError
 NOT_LANDED_EXIT = 3
 
 
-def nominal_truth(dispersions: str = "paper"):
-    """``rhoguide.nominal_atmosphere`` of the reference mission (kept for callers of the
-    former private helper)."""
-    from rhoguide.api import nominal_atmosphere
-
-    return nominal_atmosphere(dispersions)
-
-
 def check_atmosphere(atmosphere: str) -> str:
     """``--atmosphere``: exponential | mars | gram:PATH, else ConfigError."""
     if atmosphere in ("exponential", "mars") or (atmosphere.startswith("gram:")
