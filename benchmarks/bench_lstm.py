@@ -21,7 +21,7 @@ import torch
 from rhoguide.learning.inference import NumpyLSTMStepper, TorchLSTMStepper
 from rhoguide.learning.losses import sequence_loss
 from rhoguide.learning.model import DensityLSTM
-from rhoguide.learning.presets import PRESETS
+from rhoguide.learning.presets import TRAINING_PRESETS
 
 
 def _model(
@@ -71,7 +71,7 @@ def bench_epoch(preset: str, seq_len: int, batches: int, device: str, threads: i
                 batch_size: int | None = None) -> float:
     """Seconds per epoch of 4000 training cases of ``preset`` (its batch size unless
     ``batch_size``), extrapolated from ``batches`` synthetic batches after one warm-up."""
-    cfg = PRESETS[preset]
+    cfg = TRAINING_PRESETS[preset]
     dev = torch.device(device)
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -148,7 +148,7 @@ def main() -> None:
               " min for the preset's epochs |")
         print("|---|---|---|---|---|---|---|")
         for preset in ("quick", "paper"):
-            c = PRESETS[preset]
+            c = TRAINING_PRESETS[preset]
             sizes = ([int(v) for v in a.batch_sizes.split(",")] if a.batch_sizes
                      else sorted({c.batch_size, 128}))
             for bs in sizes:

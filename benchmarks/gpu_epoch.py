@@ -34,7 +34,7 @@ import torch  # noqa: E402
 from bench_lstm import bench_epoch  # noqa: E402
 
 from rhoguide.learning.dataset import build_dataset, synthetic_cases  # noqa: E402
-from rhoguide.learning.presets import PRESETS  # noqa: E402
+from rhoguide.learning.presets import TRAINING_PRESETS  # noqa: E402
 from rhoguide.learning.train import train  # noqa: E402
 
 
@@ -57,7 +57,7 @@ def main() -> None:
     t0 = time.perf_counter()
     ds = build_dataset(synthetic_cases(n_case=a.cases, n_step=140, seed=0))
     out["dataset_s"] = time.perf_counter() - t0
-    cfg = replace(PRESETS["paper"], epochs=a.epochs, device=a.device,
+    cfg = replace(TRAINING_PRESETS["paper"], epochs=a.epochs, device=a.device,
                   n_train=min(4000, int(a.cases * 0.8)), n_val=min(1000, a.cases // 10))
     with tempfile.TemporaryDirectory() as d:
         r = train(ds, cfg, Path(d) / "model", progress=False)

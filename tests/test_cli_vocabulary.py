@@ -10,8 +10,8 @@ from rhoguide.campaign.executors import BACKENDS
 from rhoguide.cli import app
 from rhoguide.cli._common import BackendChoice, DeviceChoice, Lateral, PresetChoice
 from rhoguide.guidance.fnpeg import LATERAL_MODES
-from rhoguide.learning.presets import PRESETS as TRAINING_PRESETS
-from rhoguide.reproduce import PRESETS as STUDY_PRESETS
+from rhoguide.learning.presets import TRAINING_PRESETS
+from rhoguide.reproduce import STUDY_PRESETS
 
 
 def test_choices_are_the_library_lists() -> None:

@@ -50,11 +50,11 @@ def test_shipped_model_beats_a_bar_the_filter_cannot_meet(draws):
 
 
 def test_shipped_checkpoint_metadata():
-    from rhoguide.learning.presets import PRESETS
+    from rhoguide.learning.presets import TRAINING_PRESETS
 
     _, meta = load_checkpoint(DEFAULT_CHECKPOINT)
     mc, tc, sp = meta["model_config"], meta["training_config"], meta["split"]
-    quick = PRESETS["quick"]
+    quick = TRAINING_PRESETS["quick"]
     # the quick preset's network, schedule and formulation
     for k in ("hidden", "layers", "dropout", "inputs", "baseline"):
         assert mc[k] == getattr(quick, k), k

@@ -158,10 +158,10 @@ def test_global_clipping_scales_all_gradients_together():
 
 
 def test_paper_preset_clips_each_parameter():
-    from rhoguide.learning.presets import PRESETS
+    from rhoguide.learning.presets import TRAINING_PRESETS
 
-    assert TrainConfig().clip == "parameter" and PRESETS["paper"].clip == "parameter"
-    assert PRESETS["paper"].clip_norm == 1.0
+    assert TrainConfig().clip == "parameter" and TRAINING_PRESETS["paper"].clip == "parameter"
+    assert TRAINING_PRESETS["paper"].clip_norm == 1.0
     with pytest.raises(ValueError, match="clip"):
         TrainConfig(clip="layer")
 

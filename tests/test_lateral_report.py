@@ -86,7 +86,7 @@ def test_reproduce_predictive_stage_and_report(tmp_path: Path,
     from rhoguide.reproduce.report import _predictive_section
 
     monkeypatch.setattr(rp, "PREDICTIVE_CASES", 2)
-    preset = rp.StudyPreset("tiny", rp.PRESETS["quick"]().curriculum, compare_cases=3,
+    preset = rp.StudyPreset("tiny", rp.STUDY_PRESETS["quick"]().curriculum, compare_cases=3,
                             chunk_size=3)
     out = tmp_path / "study"
     for est in rp.PREDICTIVE_ESTIMATORS:

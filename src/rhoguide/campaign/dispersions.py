@@ -73,7 +73,7 @@ _WAVE_LIMITS = (0.1, 3.0)
 _RPSCALE_LIMITS = (0.0, 2.0)
 _SCALE_LIMITS = (0.1, 10.0)
 _THERMAL_LIMITS = (-0.5, 0.5)
-PRESETS: tuple[str, ...] = ("paper", "nominal", "uniform:...", "gram:PATH", "mix:A|B")
+DISPERSION_FORMS: tuple[str, ...] = ("paper", "nominal", "uniform:...", "gram:PATH", "mix:A|B")
 
 
 @dataclass(frozen=True)

@@ -57,7 +57,7 @@ class DeviceChoice(StrEnum):
 
 
 class PresetChoice(StrEnum):
-    """``--preset``: the training and study presets (``learning.presets.PRESETS``,
+    """``--preset``: the training and study presets (``learning.presets.TRAINING_PRESETS``,
     ``reproduce.get_study_preset``)."""
 
     quick = "quick"

@@ -21,7 +21,7 @@ _LAZY = {
     "TrainConfig": "train",
     "TrainResult": "train",
     "train": "train",
-    "PRESETS": "presets",
+    "TRAINING_PRESETS": "presets",
     "get_preset": "presets",
     "NumpyLSTMStepper": "inference",
     "TorchLSTMStepper": "inference",

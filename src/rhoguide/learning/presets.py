@@ -45,7 +45,7 @@ from dataclasses import replace
 
 from rhoguide.learning.train import TrainConfig
 
-PRESETS: dict[str, TrainConfig] = {
+TRAINING_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(
         epochs=500, batch_size=128, lr0=1e-3, decay=1e-3, hidden=256, layers=2, dropout=0.2,
         n_train=4000, n_val=1000, inputs="deviation", baseline="measured",
@@ -59,6 +59,6 @@ PRESETS: dict[str, TrainConfig] = {
 
 def get_preset(name: str, **overrides: object) -> TrainConfig:
     """A preset with fields overridden (``None`` values are ignored)."""
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
-    return replace(PRESETS[name], **{k: v for k, v in overrides.items() if v is not None})
+    if name not in TRAINING_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose from {sorted(TRAINING_PRESETS)}")
+    return replace(TRAINING_PRESETS[name], **{k: v for k, v in overrides.items() if v is not None})

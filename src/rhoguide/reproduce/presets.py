@@ -23,7 +23,7 @@ PREDICTIVE_ESTIMATORS = ("fading-memory", "lstm", "oracle")
 @dataclass(frozen=True)
 class StudyPreset:
     """What a reproduction runs. ``paper`` is the paper's study; ``quick`` scales it down so
-    that it finishes in under 30 minutes on a 2-core laptop (see ``PRESETS``)."""
+    that it finishes in under 30 minutes on a 2-core laptop (see ``STUDY_PRESETS``)."""
 
     name: str
     curriculum: CurriculumConfig
@@ -87,13 +87,13 @@ def _paper() -> StudyPreset:
 #: end of flight from 8.2 to 7.1 %. Both presets also train the network as a correction to the
 #: measured-density baseline (``rhoguide.learning.measured``; see ``rhoguide.learning.presets``
 #: for what it gained).
-PRESETS: dict[str, Callable[[], StudyPreset]] = {"quick": _quick, "paper": _paper}
+STUDY_PRESETS: dict[str, Callable[[], StudyPreset]] = {"quick": _quick, "paper": _paper}
 
 
 def get_study_preset(name: str) -> StudyPreset:
-    if name not in PRESETS:
-        raise ConfigError(f"--preset = {name!r}: allowed {', '.join(PRESETS)}")
-    return PRESETS[name]()
+    if name not in STUDY_PRESETS:
+        raise ConfigError(f"--preset = {name!r}: allowed {', '.join(STUDY_PRESETS)}")
+    return STUDY_PRESETS[name]()
 
 
 #: The built-in flights the density bands are calibrated on: (name, dispersions, seed). Three
