@@ -29,6 +29,7 @@ from rhoguide.dynamics.threads import single_blas_thread
 from rhoguide.errors import ConfigError, check_range
 from rhoguide.estimators.base import Estimator, EstimatorContext
 from rhoguide.frames import cartesian_to_spherical, great_circle
+from rhoguide.guidance.base import Guidance
 from rhoguide.guidance.fnpeg import FNPEG, GuidanceConfig
 from rhoguide.mission import Mission
 from rhoguide.sensors import N_FEATURES, NoiseModel
@@ -187,7 +188,7 @@ def _one_blas_thread(fn: Callable[..., SimulationResult]) -> Callable[..., Simul
 def simulate(
     mission: Mission,
     vehicle: Vehicle,
-    guidance: GuidanceConfig,
+    guidance: GuidanceConfig | Guidance,
     truth: Sequence[AtmosphereTable],
     estimator: Estimator,
     noise: NoiseModel | None = None,
@@ -198,6 +199,9 @@ def simulate(
     vehicles: Sequence[Vehicle] | None = None,
 ) -> SimulationResult:
     """Fly ``len(truth)`` guided entries in lock step; case i flies truth[i].
+
+    ``guidance``: a ``GuidanceConfig`` (FNPEG with those settings, the default law) or any
+    object of the ``guidance.base.Guidance`` protocol, which is reset to the N cases.
 
     ``entry_states`` (N, 6), Mars-fixed Cartesian: each case's entry state (default: the
     mission's for all). ``vehicles``: each case's truth vehicle (its ballistic coefficient and
@@ -227,10 +231,15 @@ def simulate(
                           for s in seeds], axis=1)  # (steps, N, 10)
         sigmas = noise.sigmas()
 
-    fnpeg = FNPEG(mission, vehicle, guidance)
-    fnpeg.reset(n)
+    law = FNPEG(mission, vehicle, guidance) if isinstance(guidance, GuidanceConfig) \
+        else guidance
+    if not isinstance(law, Guidance):
+        raise ConfigError(f"guidance must be a GuidanceConfig or a guidance.base.Guidance, got "
+                          f"{type(guidance).__name__}")
+    law.reset(n)
+    activation = law.activation_load
     estimator.reset(n, EstimatorContext(vehicle, truth if estimator.needs_truth else None,
-                                        guidance.activation_load))
+                                        activation))
 
     if entry_states is None:
         x = np.tile(mission.entry_cartesian(), (n, 1))
@@ -265,27 +274,27 @@ def simulate(
             break
         ridx = np.flatnonzero(running)
         meas = np.full((n, N_FEATURES), np.nan)
-        measure_rows(x, fnpeg.bank, ridx, logrho, logp, sound, h0, dh, beta, ld, meas)
+        measure_rows(x, law.bank, ridx, logrho, logp, sound, h0, dh, beta, ld, meas)
         seen = meas
         if draws is not None:  # NoiseModel.apply (x + z sigmas) with the block's z
             seen = meas.copy()
             seen[ridx] = meas[ridx] + draws[k, ridx] * sigmas
         estimator.update(seen, running)
         load = np.linalg.norm(seen[:, 6:9], axis=1)  # the sensed load, as the estimators see it
-        newly = running & ~guiding & (load >= guidance.activation_load)
+        newly = running & ~guiding & (load >= activation)
         guidance_start[newly] = k
         guiding |= newly
         calls = running & guiding
         if calls.any():
             od = estimator.density()
-            fnpeg.command(meas[:, :6], od, calls)
-            bad = calls & fnpeg.failed
+            law.command(meas[:, :6], od, calls)
+            bad = calls & law.failed
             status[bad] = eom.GUIDANCE_FAILURE
         if record:
             rec["features"][ridx, k] = meas[ridx]
             rec["features_measured"][ridx, k] = seen[ridx]
             rec["nav"][ridx, k] = meas[ridx, :6]
-            rec["bank"][ridx, k] = fnpeg.bank[ridx]
+            rec["bank"][ridx, k] = law.bank[ridx]
             rec["heat_load_history"][ridx, k] = heating.heat_load[ridx]
             h = meas[ridx, 0] - R_MARS
             rec["density_truth"][ridx, k] = np.exp(_row_interp(logrho[ridx], h0, dh, h))
@@ -296,7 +305,7 @@ def simulate(
                 rec["density_onboard"][cidx, k] = np.exp(_row_interp(
                     np.asarray(od.log_density)[cidx], g.start, g.step, meas[cidx, 0] - R_MARS))
         length[ridx] = k + 1
-        propagate(x, fnpeg.bank, status, logrho, h0, dh, beta, ld, settings.dt, nsub, ef,
+        propagate(x, law.bank, status, logrho, h0, dh, beta, ld, settings.dt, nsub, ef,
                   settings.floor, settings.ceiling, peak, t, t_final, settings.max_time, heating)
         t += settings.guidance_period
 
@@ -314,11 +323,11 @@ def simulate(
         final_altitude=sph[:, 0] - R_MARS,
         final_speed=sph[:, 3],
         peak_load_g=peak / G_EARTH,
-        guidance_calls=fnpeg.calls.copy(),
-        reversals=fnpeg.reversals.copy(),
+        guidance_calls=law.calls.copy(),
+        reversals=law.reversals.copy(),
         time_of_flight=t_final,
-        first_sigma0=fnpeg.first_sigma0.copy(),
-        predictions=fnpeg.predictions.copy(),
+        first_sigma0=law.first_sigma0.copy(),
+        predictions=law.predictions.copy(),
         peak_heat_rate=heating.peak_heat_rate,
         heat_load=heating.heat_load,
         peak_dynamic_pressure=heating.peak_dynamic_pressure,

@@ -248,6 +248,11 @@ class FNPEG:
         self._prev_call = np.zeros(n, dtype=np.int64)  # guidance call of that prediction
         self._skip = np.zeros(n, dtype=np.int64)  # calls left before the next prediction
 
+    @property
+    def activation_load(self) -> float:
+        """Sensed load [m/s^2] from which guidance runs (``GuidanceConfig.activation_load``)."""
+        return self.config.activation_load
+
     def deadband(self, speed: np.ndarray) -> np.ndarray:
         return self._db_slope * speed + self._db_offset
 
