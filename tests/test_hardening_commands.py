@@ -1,5 +1,5 @@
 """Smoke tests of the commands and options no other test invoked (issue 15 item 6):
-``fly --rotation``, ``--gamma0 auto``, ``campaign --model``, ``compare --noisy``,
+``fly --rotation``, ``--gamma0 auto``, ``campaign --model``, ``compare --noise``,
 ``evaluate-density --subset``, ``rhoguide curriculum`` and ``rhoguide reproduce`` (``fly
 --noise`` is in test_noise). Each checks that the option reaches what it claims to change.
 
@@ -67,7 +67,7 @@ def test_compare_noisy_uses_table9(tmp_path):
     run_campaign(CampaignConfig(estimator="lstm", cases=4, chunk_size=2), d, backend="serial",
                  progress=False, chunk_fn=fake_chunk)
     quiet = run(app, ["compare", str(d), "--out", str(tmp_path / "q")])
-    noisy = run(app, ["compare", str(d), "--noisy", "--out", str(tmp_path / "n")])
+    noisy = run(app, ["compare", str(d), "--noise", "--out", str(tmp_path / "n")])
     assert quiet.exit_code == 0 and noisy.exit_code == 0, noisy.output
     # the paper's LSTM mean miss: 0.17 km noiseless (Table 7), 0.44 km noisy (Table 9)
     assert "0.44" in noisy.output and "0.17" not in noisy.output

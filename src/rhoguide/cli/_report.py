@@ -17,7 +17,7 @@ from rhoguide.errors import ConfigError
 def compare(
     campaigns: Annotated[list[Path], typer.Argument(help="campaign directories (each with cases.nc)")],  # noqa: E501
     out: Annotated[Path, typer.Option(help="where the table and figures go")] = Path("runs/compare"),  # noqa: E501
-    noisy: Annotated[bool, typer.Option(help="compare with the paper's noisy table (Table 9)")] = False,  # noqa: E501
+    noisy: Annotated[bool, typer.Option("--noise", help="the campaigns flew with measurement noise: compare with the paper's noisy table (Table 9)")] = False,  # noqa: E501
     json_out: Annotated[bool, typer.Option("--json", help="print the summaries as JSON")] = False,
 ) -> None:
     """Comparison table (paper Tables 7/9 side by side), miss scatter (Fig. 8), signed
