@@ -38,12 +38,10 @@ def test_a_bad_choice_is_a_usage_error_naming_the_option(args: list[str], option
 def test_shared_flags_are_spelled_one_way() -> None:
     """``--out``, ``--json``, ``--resume`` and ``--noise`` mean the same on every command that
     has them; no command spells them another way (``--noisy``, ``--output``, ``--as-json``)."""
-    import click
     import typer.main
 
     group = typer.main.get_command(app)
-    assert isinstance(group, click.Group)
-    ctx = click.Context(group)
+    ctx = group.make_context("rhoguide", [], resilient_parsing=True)
     banned = {"--noisy", "--output", "--as-json", "--continue", "--restart"}
     for name in group.list_commands(ctx):
         cmd = group.get_command(ctx, name)
