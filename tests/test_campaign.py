@@ -113,8 +113,11 @@ def test_paper_ranges_and_presets():
     # (sigma of U(a,b) is (b-a)/sqrt(12); SE = sigma/sqrt(2000)); fails by chance < 1e-4.
     assert abs(dust.mean() - 1.55) < 4 * 2.9 / np.sqrt(12 * 2000)
     assert abs(wave.mean() - 2.0) < 4 * 1.0 / np.sqrt(12 * 2000)
-    nom = draw(parse_dispersions("nominal"), 0, 5)
+    nom = draw(parse_dispersions("clear"), 0, 5)
     assert (nom.dust, nom.wave_offset, nom.rpscale) == (0.1, 1.0, 0.0)
+    # the former spelling still reads as the same atmosphere, under its own recorded name
+    old = parse_dispersions("nominal")
+    assert draw(old, 0, 5) == nom and old.name == "nominal"
     # noise seed does not depend on the spec
     assert nom.noise_seed == draw(spec, 0, 5).noise_seed
     g = draw(parse_dispersions("gram:/some/where"), 0, 5)

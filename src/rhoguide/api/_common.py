@@ -76,8 +76,7 @@ def resolve_atmosphere(atmosphere: Any, seed: int | None, case: int,
                 raise ConfigError(f"case = {case} needs a seed (atmosphere 'mars' without a "
                                   "seed is the nominal atmosphere)")
             return nominal_atmosphere(dispersions, mission), {
-                "atmosphere": "mars", "dispersions": "nominal" if dispersions == "paper"
-                else f"nominal of {dispersions}"}
+                "atmosphere": "mars", "dispersions": f"nominal of {dispersions}"}
         spec = parse_dispersions(dispersions)
         params = draw(spec, seed, case)
         table = dispersed_atmosphere(seed, case, spec.name, mission)

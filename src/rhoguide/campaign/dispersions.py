@@ -11,8 +11,11 @@ Spec strings (what ``--dispersions`` and :attr:`CampaignConfig.dispersions` take
 ``paper``
     Table 5 of the paper: dust optical depth U(0.1, 3.0), mean wave offset U(1.5, 2.5),
     GRAM-like random seed integer U(1, 9e8), perturbation scale 2.
-``nominal``
-    dust 0.1, wave offset 1, perturbation scale 0 (the unperturbed mean atmosphere).
+``clear``
+    dust 0.1, wave offset 1, perturbation scale 0: the unperturbed clear-sky mean atmosphere
+    (``nominal`` is its former name, still read, so stored campaigns resume; it is not the
+    "nominal atmosphere of the paper's dispersions", the centre of their ranges, that
+    ``campaign.truth.nominal_truth`` gives).
 ``uniform:dust=LO..HI,wave=LO..HI,rpscale=X``
     user-defined uniform ranges (a single number fixes a parameter; omitted keys keep the
     ``paper`` values). Ranges are validated: dust in [0.1, 3.0], wave offset in [0.1, 3.0],
@@ -73,7 +76,7 @@ _WAVE_LIMITS = (0.1, 3.0)
 _RPSCALE_LIMITS = (0.0, 2.0)
 _SCALE_LIMITS = (0.1, 10.0)
 _THERMAL_LIMITS = (-0.5, 0.5)
-DISPERSION_FORMS: tuple[str, ...] = ("paper", "nominal", "uniform:...", "gram:PATH", "mix:A|B")
+DISPERSION_FORMS: tuple[str, ...] = ("paper", "clear", "uniform:...", "gram:PATH", "mix:A|B")
 
 
 @dataclass(frozen=True)
@@ -154,9 +157,11 @@ class DispersionSpec:
         return cls("uniform", (0.1, 3.0), (1.5, 2.5), 2.0, None, "paper")
 
     @classmethod
-    def nominal(cls) -> DispersionSpec:
-        """The unperturbed mean atmosphere at dust 0.1, wave offset 1."""
-        return cls("uniform", (0.1, 0.1), (1.0, 1.0), 0.0, None, "nominal")
+    def clear(cls, name: str = "clear") -> DispersionSpec:
+        """The unperturbed clear-sky mean atmosphere: dust 0.1, wave offset 1, no
+        perturbation. ``name`` is what it is recorded as (``nominal`` for the former spelling,
+        so a stored campaign's config hash does not change)."""
+        return cls("uniform", (0.1, 0.1), (1.0, 1.0), 0.0, None, name)
 
     @classmethod
     def uniform(
@@ -215,8 +220,8 @@ def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
     s = str(text).strip()
     if s == "paper":
         return DispersionSpec.paper()
-    if s == "nominal":
-        return DispersionSpec.nominal()
+    if s in ("clear", "nominal"):
+        return DispersionSpec.clear(s)
     if s.startswith("mix:"):
         parts = [p.strip() for p in s[len("mix:"):].split("|")]
         if any(not p for p in parts):
@@ -253,7 +258,7 @@ def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
             kwargs[name] = rng[0] if name in ("rpscale", "thermal_sd") else rng
         return DispersionSpec.uniform(**kwargs)  # type: ignore[arg-type]
     raise ConfigError(
-        f"dispersions = {s!r} is not one of: paper, nominal, gram:PATH, mix:A|B, "
+        f"dispersions = {s!r} is not one of: paper, clear, gram:PATH, mix:A|B, "
         "uniform:dust=LO..HI,wave=LO..HI,rpscale=X,scale=LO..HI,thermal=LO..HI,thermal_sd=X"
     )
 

@@ -31,6 +31,7 @@ import json
 import os
 import re
 import sys
+import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -100,8 +101,14 @@ def locked(out_dir: Path) -> Iterator[Path]:
         try:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            fh.seek(0)
-            holder = fh.read().strip() or "another process"
+            holder = ""
+            for _ in range(20):  # the holder writes its pid just after taking the lock
+                fh.seek(0)
+                holder = fh.read().strip()
+                if holder:
+                    break
+                time.sleep(0.05)
+            holder = holder or "another process"
             raise CampaignLocked(
                 f"--out {out_dir} is in use by another running campaign ({holder} holds "
                 f"{out_dir / LOCK_FILE}); wait for it to finish, or choose another --out"

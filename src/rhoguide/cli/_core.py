@@ -123,7 +123,7 @@ def fly(
 @app.command()
 @friendly_errors
 def trim(
-    dispersions: Annotated[str | None, typer.Option(help="nominal atmosphere of: paper | nominal | gram:PATH | uniform:... (default: the --config file's [atmosphere] dispersions, else paper)")] = None,  # noqa: E501
+    dispersions: Annotated[str | None, typer.Option(help="nominal atmosphere of: paper | clear | gram:PATH | uniform:... (default: the --config file's [atmosphere] dispersions, else paper)")] = None,  # noqa: E501
     target_sigma0: Annotated[float, typer.Option(help="first sigma0 to aim for (deg)")] = 90.0,
     bracket: Annotated[str, typer.Option(help="entry flight-path angles to search, LO..HI (deg, both in [-60, 0]); widen it for a mission far from the paper's")] = "-18..-13",  # noqa: E501
     config: Annotated[Path | None, typer.Option(help=CONFIG_HELP + "; the trimmed angle is written into it as [mission] entry_flight_path_angle_deg unless --no-write")] = None,  # noqa: E501

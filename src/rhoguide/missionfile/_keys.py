@@ -48,7 +48,7 @@ _ATMOSPHERE = {"flight": "truth atmosphere of `fly`: exponential | mars | gram:P
                          "the nominal\natmosphere of `dispersions` below, with --seed S --case "
                          "I campaign case I of seed S",
                "dispersions": "truth atmosphere dispersions of `campaign`, and the nominal "
-                              "atmosphere that `trim` trims on:\npaper | nominal | gram:PATH | "
+                              "atmosphere that `trim` trims on:\npaper | clear | gram:PATH | "
                               "uniform:... | mix:A|B (as --dispersions takes them)"}
 #: [dispersions]: key -> (EntryDispersions field, unit suffix)
 _DISPERSIONS: dict[str, tuple[str, str]] = {
