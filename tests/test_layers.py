@@ -16,8 +16,8 @@ LAYERS: dict[str, int] = {
     "_environment": 0,
 }
 
-#: Upward imports that exist today and are scheduled to go (the library refactor); the test
-#: fails on any new one, and on any of these once it is gone (so the list cannot go stale).
+#: Tolerated upward imports: none since the library refactor. The test fails on any new one,
+#: and on a listed one once it is gone (so the list cannot go stale).
 KNOWN_DEBT: set[tuple[str, str]] = set()
 
 
