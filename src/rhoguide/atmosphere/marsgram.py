@@ -219,8 +219,8 @@ class LatProfiles(MarsGramProfiles):
     must have the first one's number of rows, and every density must be finite and positive;
     otherwise :class:`MarsGramError` names the file, the profile and the row.
 
-    Truth DENSTOT, mean DENSAV, relative sigma DENSHI / DENSAV - 1, rpscale 1 (the files'
-    setting, see data/marsgram/README.md).
+    Truth DENSTOT, mean DENSAV, relative sigma DENSHI / DENSAV - 1, rpscale 1 (the setting
+    the LAT files were generated with; docs/design.md s.3).
     """
 
     def __init__(self, source: Path, grid: AltitudeGrid = TRUTH_GRID) -> None:
