@@ -34,9 +34,13 @@ NUMERICAL_FAILURE = 5
 
 @njit(cache=True)
 def interp_log(row, h0, dh, h):
-    """Linear interpolation of a log-density table; linear extrapolation off the ends."""
+    """Linear interpolation of one table row at h, linear extrapolation off the ends (the
+    same as ``simulation._row_interp``: the last interval beyond the top, the first below);
+    a NaN altitude gives NaN."""
     m = row.shape[0]
     u = (h - h0) / dh
+    if not u == u:  # NaN state: index 0, NaN result (as NumPy's clip of the cast)
+        return row[0] + u * (row[1] - row[0])
     if u <= 0.0:
         i = 0
     elif u >= m - 1:

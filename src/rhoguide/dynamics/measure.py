@@ -16,25 +16,7 @@ import numpy as np
 from numba import njit
 
 from rhoguide.constants import GAMMA_MARS, R_MARS
-
-
-@njit(cache=True)
-def _interp(row, h0, dh, h):
-    """Linear interpolation of one table row at h, linear extrapolation off the ends (the
-    same as ``simulation._row_interp``: the last interval beyond the top, the first below)."""
-    m = row.shape[0]
-    u = (h - h0) / dh
-    if not u == u:  # NaN state: index 0, NaN result (as NumPy's clip of the cast)
-        return row[0] + u * (row[1] - row[0])
-    fu = math.floor(u)
-    if fu < 0.0:
-        i = 0
-    elif fu > m - 2:
-        i = m - 2
-    else:
-        i = int(fu)
-    f = u - i
-    return row[i] + f * (row[i + 1] - row[i])
+from rhoguide.dynamics.eom import interp_log
 
 
 @njit(cache=True)
@@ -66,9 +48,9 @@ def measure_kernel(x, sigma, rows, logrho, logp, sound, h0, dh, twobeta, lds, rp
         gam = math.asin(_clip1(vu / max(v, 1e-300)))
         psi = math.atan2(ve, vn)
         h = r - rp
-        rho = math.exp(_interp(logrho[i], h0, dh, h))
-        p = math.exp(_interp(logp[i], h0, dh, h))
-        a = _interp(sound[i], h0, dh, h)
+        rho = math.exp(interp_log(logrho[i], h0, dh, h))
+        p = math.exp(interp_log(logp[i], h0, dh, h))
+        a = interp_log(sound[i], h0, dh, h)
         # sensed acceleration L + D (eom.sensed_acceleration)
         hx = py * vz - pz * vy
         hy = pz * vx - px * vz
