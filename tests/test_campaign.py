@@ -187,12 +187,12 @@ with storage.atomic_path(storage.shard_path(out, 0)) as tmp:
 def test_failed_write_cleans_up_and_existing_shard_is_not_overwritten(tmp_path, monkeypatch):
     ds = xr.Dataset({"case_index": ("case", np.arange(3))})
 
-    def boom(self, path, **kw):
-        Path(path).write_bytes(b"half")
+    def boom(f, **arrays):
+        f.write(b"half")
         raise OSError("disk full")
 
     with monkeypatch.context() as m:
-        m.setattr(xr.Dataset, "to_netcdf", boom)
+        m.setattr(np, "savez", boom)  # the shard writer's one call
         with pytest.raises(OSError):
             storage.write_shard(tmp_path, 0, ds)
     assert finished_chunks(tmp_path) == set()
@@ -276,7 +276,7 @@ def test_outputs_and_summary(tmp_path):
     stored = json.loads(res.config_path.read_text())
     assert stored["seed"] == 11 and stored["chunk_size"] == 4
     assert sorted(p.name for p in (tmp_path / "o" / "shards").iterdir()) == [
-        f"chunk-{i:05d}.nc" for i in range(4)]
+        f"chunk-{i:05d}.npz" for i in range(4)]
     ds.close()
 
 

@@ -203,7 +203,7 @@ def test_resume_refuses_a_foreign_shard(tmp_path):
     _run(a, _cfg(seed=1))
     _run(b, _cfg(seed=2))
     os.replace(storage.shard_path(a, 1), storage.shard_path(b, 1))  # seed-1 cases into b
-    with pytest.raises(ConfigError, match=r"chunk-00001\.nc was not written under this"):
+    with pytest.raises(ConfigError, match=r"chunk-00001\.npz was not written under this"):
         _run(b, _cfg(seed=2), resume=True)
 
 
@@ -223,15 +223,15 @@ def test_every_shard_records_the_config_hash_and_legacy_shards_still_resume(tmp_
     _run(out, _cfg(seed=1))
     digest = storage.config_hash(json.loads((out / "config.json").read_text()))
     for c in range(3):
-        with xr.open_dataset(storage.shard_path(out, c), engine="h5netcdf") as ds:
-            assert ds.attrs[storage.SHARD_HASH_ATTR] == digest
-    # a shard written before shards had hashes (only its `config` attribute) is accepted
+        assert storage.read_shard(storage.shard_path(out, c)).attrs[
+            storage.SHARD_HASH_ATTR] == digest
+    # a shard written before shards had hashes (only its `config` attribute, and netCDF as
+    # shards then were) is accepted
     p = storage.shard_path(out, 0)
-    with xr.open_dataset(p, engine="h5netcdf") as ds:
-        legacy = ds.load()
+    legacy = storage.read_shard(p)
     del legacy.attrs[storage.SHARD_HASH_ATTR]
     p.unlink()
-    legacy.to_netcdf(p, engine="h5netcdf")
+    legacy.to_netcdf(p.with_suffix(".nc"), engine="h5netcdf")
     storage.shard_path(out, 2).unlink()
     res = _run(out, _cfg(seed=1), resume=True)
     assert res.chunks_run == 1 and res.chunks_skipped == 2
@@ -271,8 +271,8 @@ def test_corrupt_shard_is_set_aside_and_recomputed(tmp_path, capsys, damage):
                    "empty": b""}[damage])
     res = _run(out, resume=True)
     err = capsys.readouterr().err
-    assert f"shard {p} is unreadable" in err and "set aside as chunk-00001.nc.corrupt" in err
-    assert (p.parent / "chunk-00001.nc.corrupt").exists()
+    assert f"shard {p} is unreadable" in err and "set aside as chunk-00001.npz.corrupt" in err
+    assert (p.parent / "chunk-00001.npz.corrupt").exists()
     assert res.chunks_run == 1 and res.chunks_skipped == 2
     xr.testing.assert_identical(res.dataset.drop_attrs(), ref.drop_attrs())
 

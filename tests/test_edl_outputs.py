@@ -295,13 +295,13 @@ def test_a_campaign_stored_before_the_edl_quantities_resumes(tmp_path: Path) -> 
     del config["vehicle"]["nose_radius"]
     storage.write_config(out, config)
     shard = storage.shard_path(out, 0)
-    with xr.open_dataset(shard, engine="h5netcdf") as f:
-        old = f.load()
+    old = storage.read_shard(shard)
     old = old.drop_vars(["case", "peak_heat_rate_w_m2", "heat_load_j_m2", "final_mach",
                          "peak_dynamic_pressure_pa", "final_dynamic_pressure_pa"])
     old.attrs[storage.SHARD_HASH_ATTR] = storage.config_hash(config)
-    shard.unlink()
-    old.to_netcdf(shard, engine="h5netcdf")
+    shard.unlink()  # an earlier version's shard: netCDF, chunk-00000.nc
+    old.to_netcdf(shard.with_suffix(".nc"), engine="h5netcdf")
+    assert storage.shard_path(out, 0).suffix == ".nc"
     storage.shard_path(out, 1).unlink()
     (out / "cases.nc").unlink()
     res = runner.invoke(app, [*args, "--resume"])

@@ -290,7 +290,7 @@ def run_campaign(
                         done_cases=done_cases,
                         resume_hint=f"rerun the same command with --resume (--out {out})")
         except ConfigError:  # refused before any work (e.g. no scheduler): leave no campaign
-            if fresh and not any((out / storage.SHARD_DIR).glob("*.nc")):
+            if fresh and not storage.finished_chunks(out):
                 for name in (storage.CONFIG_FILE, ENVIRONMENT_FILE):
                     (out / name).unlink(missing_ok=True)
             raise

@@ -4,8 +4,8 @@ Layout of a campaign directory::
 
     out/
       config.json             resolved campaign config (+ rhoguide version)
-      shards/chunk-00000.nc   one xarray Dataset per finished chunk (netCDF, h5netcdf)
-      shards/chunk-00001.nc
+      shards/chunk-00000.npz  one xarray Dataset per finished chunk (see read_shard)
+      shards/chunk-00001.npz
       cases.nc                all cases, sorted by case_index (written by merge)
       summary.json            campaign.summary.summarize(cases) + wall_s
 
@@ -22,6 +22,13 @@ Each shard records the SHA-256 of the campaign's stored config (attribute ``conf
 see :func:`config_hash`). On resume :func:`verify_shards` refuses a shard of another config
 (or of the wrong cases) and sets an unreadable one aside as ``chunk-NNNNN.nc.corrupt`` so
 that its chunk is recomputed.
+
+Shards are uncompressed NumPy ``.npz`` archives (one array per variable and a JSON record of
+dimensions and attributes, read without pickle): writing a chunk's 27 variables through
+h5netcdf cost 0.6 s and reading one back 0.24 s, more than the chunk's flights
+(docs/benchmarks.md); the archive takes a few milliseconds. ``cases.nc``, the campaign's
+output, stays netCDF. Shards of earlier versions (``chunk-NNNNN.nc``, netCDF) are still read,
+so their campaigns resume.
 """
 
 from __future__ import annotations
@@ -59,6 +66,7 @@ __all__ = [
     "finished_chunks",
     "merge",
     "read_config",
+    "read_shard",
     "shard_path",
     "write_config",
     "write_json",
@@ -72,8 +80,11 @@ SHARD_DIR = "shards"
 LOCK_FILE = ".lock"
 #: Shard attribute holding :func:`config_hash` of the campaign's stored config.
 SHARD_HASH_ATTR = "config_sha256"
-_SHARD_RE = re.compile(r"^chunk-(\d{5,})\.nc$")
+_SHARD_RE = re.compile(r"^chunk-(\d{5,})\.(npz|nc)$")
+#: The xarray engine of ``cases.nc`` (and of the netCDF shards of earlier versions).
 ENGINE = "h5netcdf"
+#: Key of the shard archive's JSON record (dimensions and attributes of each variable).
+_META = "__meta__"
 
 
 class CampaignLocked(ConfigError):
@@ -205,7 +216,41 @@ def _get(d: Mapping[str, Any], dotted: str) -> Any:
 
 
 def shard_path(out_dir: Path, chunk: int) -> Path:
-    return Path(out_dir) / SHARD_DIR / f"chunk-{chunk:05d}.nc"
+    """The shard file of ``chunk``: ``chunk-NNNNN.npz``, or the netCDF shard of an earlier
+    version (``chunk-NNNNN.nc``) where only that exists."""
+    base = Path(out_dir) / SHARD_DIR / f"chunk-{chunk:05d}"
+    new, legacy = base.with_suffix(".npz"), base.with_suffix(".nc")
+    return legacy if legacy.exists() and not new.exists() else new
+
+
+def _dump_shard(ds: xr.Dataset, f: Any) -> None:
+    meta: dict[str, Any] = {"attrs": _jsonable(dict(ds.attrs)), "variables": {}}
+    arrays: dict[str, np.ndarray] = {}
+    for k, (name, var) in enumerate(ds.variables.items()):
+        values = np.asarray(var.values)
+        if values.dtype.hasobject:
+            raise TypeError(f"shard variable {name!r} has dtype object: not storable")
+        arrays[f"v{k}"] = values
+        meta["variables"][str(name)] = {"key": f"v{k}", "dims": list(map(str, var.dims)),
+                                        "attrs": _jsonable(dict(var.attrs)),
+                                        "coord": name in ds.coords}
+    arrays[_META] = np.array(json.dumps(meta))
+    np.savez(f, **arrays)
+
+
+def read_shard(path: Path) -> xr.Dataset:
+    """Load one shard (``.npz``, or the ``.nc`` of an earlier version) into memory."""
+    path = Path(path)
+    if path.suffix == ".nc":
+        with xr.open_dataset(path, engine=ENGINE) as ds:
+            return ds.load()
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z[_META][()]))
+        coords, data = {}, {}
+        for name, v in meta["variables"].items():
+            var = xr.Variable(tuple(v["dims"]), z[v["key"]], attrs=v["attrs"])
+            (coords if v["coord"] else data)[name] = var
+    return xr.Dataset(data, coords=coords, attrs=meta["attrs"])
 
 
 def finished_chunks(out_dir: Path) -> set[int]:
@@ -244,8 +289,8 @@ def write_shard(out_dir: Path, chunk: int, ds: xr.Dataset,
     if config_sha256 is not None:
         ds = ds.copy(deep=False)
         ds.attrs[SHARD_HASH_ATTR] = config_sha256
-    with atomic_path(final) as tmp:
-        ds.to_netcdf(tmp, engine=ENGINE)
+    with atomic_path(final) as tmp, open(tmp, "wb") as f:
+        _dump_shard(ds, f)
     return final
 
 
@@ -295,10 +340,9 @@ def verify_shards(out_dir: Path, chunks: set[int], stored: Mapping[str, Any],
     for c in sorted(chunks):
         path = shard_path(out_dir, c)
         try:
-            with xr.open_dataset(path, engine=ENGINE) as ds:
-                ds.load()
-                attrs = dict(ds.attrs)
-                idx = np.asarray(ds["case_index"].values)
+            ds = read_shard(path)
+            attrs = dict(ds.attrs)
+            idx = np.asarray(ds["case_index"].values)
         except Exception as exc:  # noqa: BLE001 - any unreadable shard is set aside
             dest = _set_aside(path)
             log(f"warning: shard {path} is unreadable ({type(exc).__name__}: "
@@ -325,11 +369,6 @@ def verify_shards(out_dir: Path, chunks: set[int], stored: Mapping[str, Any],
     return ok
 
 
-def _load(path: Path) -> xr.Dataset:
-    with xr.open_dataset(path, engine=ENGINE) as ds:
-        return ds.load()
-
-
 def merge(out_dir: Path, summarize: Callable[[xr.Dataset], Mapping[str, Any]] | None = None,
           extra: Mapping[str, Any] | None = None, expected_cases: int | None = None) -> Path:
     """Concatenate every shard into ``cases.nc`` sorted by ``case_index``; write ``summary.json``.
@@ -343,7 +382,7 @@ def merge(out_dir: Path, summarize: Callable[[xr.Dataset], Mapping[str, Any]] | 
     if not chunks:
         raise FileNotFoundError(f"no shards under {out_dir / SHARD_DIR}")
     # the case coordinate is rebuilt below: shards written before it existed mix with new ones
-    parts = [_load(shard_path(out_dir, c)).drop_vars("case", errors="ignore") for c in chunks]
+    parts = [read_shard(shard_path(out_dir, c)).drop_vars("case", errors="ignore") for c in chunks]
     # join="outer" pads the step dimension of recorded features with NaN across chunks.
     ds = xr.concat(parts, dim="case", join="outer", combine_attrs="override",
                    data_vars="minimal", coords="minimal", compat="override")
