@@ -50,6 +50,7 @@ def _planar_rates(e, r, gam, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag
     out[0] = math.sin(gam) / d
     out[1] = (lift * math.cos(sig) + (v2 - 1.0 / r) * math.cos(gam) / r) / (v2 * d)
     out[2] = -math.cos(gam) / (r * d)
+    out[3] = d
     return True
 
 
@@ -60,10 +61,10 @@ def predict_planar(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_
     n = max(2, int(math.ceil((ef - e0) / de_max)))
     de = (ef - e0) / n
     r, gam, s = r0, gam0, s0
-    k1 = [0.0, 0.0, 0.0]
-    k2 = [0.0, 0.0, 0.0]
-    k3 = [0.0, 0.0, 0.0]
-    k4 = [0.0, 0.0, 0.0]
+    k1 = [0.0, 0.0, 0.0, 0.0]
+    k2 = [0.0, 0.0, 0.0, 0.0]
+    k3 = [0.0, 0.0, 0.0, 0.0]
+    k4 = [0.0, 0.0, 0.0, 0.0]
     e = e0
     rmax = 1.0 + h_max / rp
     for _ in range(n):
@@ -81,6 +82,53 @@ def predict_planar(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_
         gam += de / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
         s += de / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
         e += de
+        if r > rmax and gam > 0.0:
+            return SKIP_Z
+        if r < 1.0:
+            return GROUND_Z + s
+    return s
+
+
+@njit(cache=True)
+def predict_planar_drag(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
+                        de_fine, de_max, drag_ref, h_max):
+    """``predict_planar`` with the drag-scaled step of ``_rot_segment_drag``: each RK4 step is
+    de = de_fine D / drag_ref within [de_fine, de_max], D the drag at the step's start (the
+    energy rates scale as 1/D), the last step ending at ef (two equal steps instead of a
+    sliver). ``drag_ref <= 0``: ``predict_planar`` at the uniform step ``de_fine``."""
+    if drag_ref <= 0.0:
+        return predict_planar(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld,
+                              k_drag, rp, de_fine, h_max)
+    r, gam, s = r0, gam0, s0
+    k1 = [0.0, 0.0, 0.0, 0.0]
+    k2 = [0.0, 0.0, 0.0, 0.0]
+    k3 = [0.0, 0.0, 0.0, 0.0]
+    k4 = [0.0, 0.0, 0.0, 0.0]
+    e = e0
+    rmax = 1.0 + h_max / rp
+    while e < ef:
+        ok = _planar_rates(e, r, gam, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
+                           k1)
+        if not ok:
+            return SKIP_Z
+        de = min(de_max, max(de_fine, de_fine * k1[3] / drag_ref))
+        left = ef - e
+        if de >= left:
+            de = left
+        elif 1.5 * de >= left:
+            de = 0.5 * left
+        ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k1[0], gam + 0.5 * de * k1[1], sig0,
+                            e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k2)
+        ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k2[0], gam + 0.5 * de * k2[1], sig0,
+                            e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k3)
+        ok &= _planar_rates(e + de, r + de * k3[0], gam + de * k3[1], sig0, e0, ef, sigf, row,
+                            h0, dh, kl, kd, ld, k_drag, rp, k4)
+        if not ok:
+            return SKIP_Z
+        r += de / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        gam += de / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        s += de / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        e = ef if de == left else e + de
         if r > rmax and gam > 0.0:
             return SKIP_Z
         if r < 1.0:
@@ -224,10 +272,10 @@ def predict_rotating(sig0, sgn, y0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_dra
 
 @njit(cache=True)
 def _predict(model, sig0, sgn, e_rev, y0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag,
-             rp, w, lon_t, lat_t, de_max, h_max):
+             rp, w, lon_t, lat_t, de_max, h_max, de_coarse, drag_ref):
     if model == 0:
-        return predict_planar(sig0, y0[0], y0[4], s0, e0, ef, sigf, row, h0, dh, kl, kd, ld,
-                              k_drag, rp, de_max, h_max)
+        return predict_planar_drag(sig0, y0[0], y0[4], s0, e0, ef, sigf, row, h0, dh, kl, kd,
+                                   ld, k_drag, rp, de_max, de_coarse, drag_ref, h_max)
     return predict_rotating_planned(sig0, sgn, e_rev, y0, e0, ef, sigf, row, h0, dh, kl, kd, ld,
                                     k_drag, rp, w, lon_t, lat_t, de_max, h_max)
 
@@ -236,19 +284,30 @@ def _predict(model, sig0, sgn, e_rev, y0, s0, e0, ef, sigf, row, h0, dh, kl, kd,
 def solve_batch(idx, sig_guess, sgn, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, kd, ld, k_drag,
                 rp, w, lon_t, lat_t, de_max, h_max, model, stop_rule, tol, max_iter, fd_step,
                 out_sig, out_z, out_npred, out_flag):
-    """``solve_batch_planned`` with no planned reversal (the bank sign held to ef)."""
+    """``solve_batch_planned`` with no planned reversal (the bank sign held to ef) and no
+    derivative memory (every case starts from a finite difference)."""
     erev = np.full(sgn.shape[0], ef + 1.0)
+    dz_mem = np.full(sgn.shape[0], np.nan)
     solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, kd,
                         ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, model, stop_rule, tol,
-                        max_iter, fd_step, out_sig, out_z, out_npred, out_flag)
+                        max_iter, fd_step, out_sig, out_z, out_npred, out_flag, dz_mem, 0.0,
+                        0.0)
 
 
 @njit(cache=True)
 def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, kd,
                         ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, model, stop_rule, tol,
-                        max_iter, fd_step, out_sig, out_z, out_npred, out_flag):
-    """Newton (finite-difference first derivative), then secant, with step halving, on
-    sigma0 in [0, pi] for each case listed in ``idx``.
+                        max_iter, fd_step, out_sig, out_z, out_npred, out_flag, dz_mem,
+                        de_coarse, drag_ref):
+    """Newton, then secant, on sigma0 in [0, pi] for each case listed in ``idx``.
+
+    Warm start: ``sig_guess`` (the last call's sigma0) and ``dz_mem``, each case's last
+    dz/dsigma0 (in and out; NaN: none). With a remembered slope the first Newton step costs
+    one prediction instead of two; a step that does not reduce |z| is retried once with a
+    fresh finite-difference slope (``fd_step``), which is also where a case without memory
+    starts; with a fresh slope the step is halved up to 10 times. The slope changes slowly
+    from one 1 Hz call to the next (docs/benchmarks.md: 1.5 instead of 2.2 predictions per
+    call with the oracle).
 
     Stopping rule 0: |z| <= tol (z in rad of range: 1e-6 rad = 3.4 m on Mars);
     rule 1 (paper eq. 16): |z dz/dsigma0| <= tol with z and sigma0 in radians.
@@ -266,7 +325,7 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
         npred = 0
         sig = min(pi, max(0.0, sig_guess[i]))
         z = _predict(model, sig, sgn[i], erev[i], y, s0[i], e0[i], ef, sigf, row, h0, dh, kl[i],
-                     kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max)
+                     kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, de_coarse, drag_ref)
         npred += 1
         flag = 1
         if not (z == z):
@@ -275,42 +334,65 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
             out_npred[i] = npred
             out_flag[i] = 3
             continue
-        h = fd_step if sig + fd_step <= pi else -fd_step
-        z2 = _predict(model, sig + h, sgn[i], erev[i], y, s0[i], e0[i], ef, sigf, row, h0, dh,
-                      kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max)
-        npred += 1
-        dz = (z2 - z) / h
-        for _ in range(max_iter):
+        dz = dz_mem[i]
+        fresh = not (dz == dz) or dz == 0.0 or stop_rule != 0
+        if stop_rule == 0 and abs(z) <= tol:
+            fresh = True  # converged at once: no slope needed
+        elif fresh:
+            h = fd_step if sig + fd_step <= pi else -fd_step
+            z2 = _predict(model, sig + h, sgn[i], erev[i], y, s0[i], e0[i], ef, sigf, row, h0,
+                          dh, kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max,
+                          de_coarse, drag_ref)
+            npred += 1
+            dz = (z2 - z) / h
+        it = 0
+        while it < max_iter:
             crit = abs(z) if stop_rule == 0 else abs(z * dz)
             if crit <= tol:
                 flag = 0
                 break
             if dz == 0.0 or not (dz == dz):
-                break
+                if fresh:
+                    break
+                fresh = True
+                h = fd_step if sig + fd_step <= pi else -fd_step
+                z2 = _predict(model, sig + h, sgn[i], erev[i], y, s0[i], e0[i], ef, sigf, row,
+                              h0, dh, kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max,
+                              h_max, de_coarse, drag_ref)
+                npred += 1
+                dz = (z2 - z) / h
+                continue
+            it += 1
             step = -z / dz
             if (sig <= 0.0 and step < 0.0) or (sig >= pi and step > 0.0):
                 flag = 2
                 break
             lam = 1.0
             improved = False
-            for _h in range(10):
+            for _h in range(10 if fresh else 1):
                 cand = min(pi, max(0.0, sig + lam * step))
                 zc = _predict(model, cand, sgn[i], erev[i], y, s0[i], e0[i], ef, sigf, row, h0,
-                              dh, kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max)
+                              dh, kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max,
+                              de_coarse, drag_ref)
                 npred += 1
                 if abs(zc) < abs(z):
                     improved = True
                     break
                 lam *= 0.5
             if not improved:
-                break
+                if fresh:
+                    break
+                dz = 0.0  # the remembered slope failed: a finite difference at sig next
+                continue
             if cand != sig:
                 dz = (zc - z) / (cand - sig)
+                fresh = True
             sig, z = cand, zc
         out_sig[i] = sig
         out_z[i] = z
         out_npred[i] = npred
         out_flag[i] = flag
+        dz_mem[i] = dz
 
 
 @njit(cache=True)

@@ -114,6 +114,13 @@ class GuidanceConfig:
             0: the uniform ``lateral_energy_step``. The defaults (0.02, 4 m/s^2) keep the
             predicted crossrange within 25 m of the uniform 0.005 step at guidance start,
             where the uniform 0.02 is off by up to 1.4 km (docs/results.md, "Cost").
+        predictor_energy_step, predictor_step_drag: the longitudinal (planar) predictor's
+            drag-scaled step: ``energy_step * D / predictor_step_drag`` within
+            [``energy_step``, ``predictor_energy_step``], D the drag at the step's start
+            [m/s^2]; 0: the uniform ``energy_step``. The defaults (0.02, 4 m/s^2) take
+            1.5-1.6x less CPU per case and move the miss by under 0.5 m mean (300 LSTM cases)
+            and the oracle's downrange by 0.3 m (docs/benchmarks.md). The rotating predictor
+            (``rotation=True``) keeps the uniform step.
     """
 
     sigma_final: float = 70.0 * DEG
@@ -142,6 +149,8 @@ class GuidanceConfig:
     predictive_sigma_final: float = 90.0 * DEG
     lateral_energy_step: float = 0.02
     lateral_step_drag: float = 4.0
+    predictor_energy_step: float = 0.02
+    predictor_step_drag: float = 4.0
 
     @property
     def kernel_tolerance(self) -> float:
@@ -159,6 +168,9 @@ class GuidanceConfig:
         check_range("guidance.energy_step", self.energy_step, 1e-5, 0.1)
         check_range("guidance.lateral_energy_step", self.lateral_energy_step, 1e-5, 0.1)
         check_range("guidance.lateral_step_drag", self.lateral_step_drag, 0.0, 1000.0, "m/s^2")
+        check_range("guidance.predictor_energy_step", self.predictor_energy_step, 1e-5, 0.1)
+        check_range("guidance.predictor_step_drag", self.predictor_step_drag, 0.0, 1000.0,
+                    "m/s^2")
         check_range("guidance.freeze_fraction", self.freeze_fraction, 0.0, 0.5)
         if self.stop_rule not in ("miss", "paper"):
             raise ConfigError(f"guidance.stop_rule = {self.stop_rule!r}: allowed 'miss', 'paper'")
@@ -239,6 +251,7 @@ class FNPEG:
         self.first_sigma0 = np.full(n, np.nan)
         self.failed = np.zeros(n, dtype=bool)
         self.last_z = np.full(n, np.nan)
+        self.slope = np.full(n, np.nan)  # last dz/dsigma0 of the corrector (warm start)
         # predictive lateral channel [rad of central angle, + right of the target's line]:
         self.cross_reverse = np.full(n, np.nan)  # final crossrange if reversing at this call
         self.cross_hold = np.full(n, np.nan)  # ... holding the current sign (iterations > 0)
@@ -292,7 +305,8 @@ class FNPEG:
                 c.active_sigma_final, *kd_args, 1 if c.rotation else 0,
                 0 if c.stop_rule == "miss" else 1, c.kernel_tolerance, c.max_iterations,
                 c.fd_step,
-                out_sig, out_z, npred, flag,
+                out_sig, out_z, npred, flag, self.slope, c.predictor_energy_step,
+                c.predictor_step_drag / G0_MARS,
             )
             bad = flag[sidx] == 3
             self.failed[sidx[bad]] = True
