@@ -38,6 +38,7 @@ from reference import fly_reference  # noqa: E402
 from rhoguide.campaign.config import CampaignConfig  # noqa: E402
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table  # noqa: E402
 from rhoguide.campaign.runner import run_campaign  # noqa: E402
+from rhoguide.campaign.storage import finished_chunks  # noqa: E402
 from rhoguide.campaign.truth import truth_site  # noqa: E402
 from rhoguide.estimators import make_estimator  # noqa: E402
 from rhoguide.guidance.fnpeg import GuidanceConfig  # noqa: E402
@@ -86,9 +87,8 @@ def timed_campaign(est: str, n: int, workers: int) -> tuple[float, float]:
         t0 = time.perf_counter()
 
         def watch() -> None:
-            shards = Path(d) / "shards"
             while not stop.is_set():
-                if shards.is_dir() and any(shards.glob("*.nc")):
+                if finished_chunks(Path(d)):
                     first.append(time.perf_counter() - t0)
                     return
                 time.sleep(0.005)

@@ -377,3 +377,22 @@ def test_density_reference_is_the_metric_minimiser():
         for rival in (best * 0.98, best * 1.02, 1.0 + split_deviation(m, s, 2.0)):
             d = err(rival) - base
             assert d.mean() > -3.0 * d.std() / np.sqrt(d.size)
+
+
+def test_gauss_markov_kernel_is_the_plain_recursion() -> None:
+    """The numba recursion of ``gauss_markov`` gives the same bits as the plain Python loop it
+    replaced (every stored campaign's truth depends on it): exact equality on 50 seeds."""
+    import math
+
+    from rhoguide.atmosphere.mars import CORRELATION_LENGTH, TRUTH_GRID, gauss_markov
+
+    a = math.exp(-TRUTH_GRID.step / CORRELATION_LENGTH)
+    b = math.sqrt(1.0 - a * a)
+    for seed in range(50):
+        e = np.random.default_rng(seed).standard_normal(TRUTH_GRID.count)
+        z = np.empty(TRUTH_GRID.count)
+        z[-1] = e[-1]
+        for i in range(TRUTH_GRID.count - 2, -1, -1):
+            z[i] = a * z[i + 1] + b * e[i]
+        got = gauss_markov(TRUTH_GRID, CORRELATION_LENGTH, np.random.default_rng(seed))
+        assert np.array_equal(got, z)

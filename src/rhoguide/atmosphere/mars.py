@@ -21,6 +21,7 @@ import math
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike
 from scipy.interpolate import BSpline, PchipInterpolator
 
@@ -293,9 +294,14 @@ def gauss_markov(
     """
     e = rng.standard_normal(grid.count)
     a = math.exp(-grid.step / correlation_length)
-    b = math.sqrt(1.0 - a * a)
-    z = np.empty(grid.count)
+    return _ar1_top_down(e, a, math.sqrt(1.0 - a * a))
+
+
+@njit(cache=True)
+def _ar1_top_down(e: np.ndarray, a: float, b: float) -> np.ndarray:
+    """z[-1] = e[-1]; z[i] = a z[i+1] + b e[i] downward (the recursion of ``gauss_markov``)."""
+    z = np.empty(e.shape[0])
     z[-1] = e[-1]
-    for i in range(grid.count - 2, -1, -1):
+    for i in range(e.shape[0] - 2, -1, -1):
         z[i] = a * z[i + 1] + b * e[i]
     return z
