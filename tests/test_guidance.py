@@ -315,3 +315,13 @@ def test_trim_hits_target_sigma0() -> None:
     hist = sorted(res.history)
     sig = [s for _, s, _ in hist]
     assert all(b >= a - 0.5 * DEG for a, b in zip(sig, sig[1:], strict=False))
+
+
+def test_trim_is_the_same_entry_for_both_lateral_channels() -> None:
+    """The entry angle is the mission's: trimmed with a predictive guidance config (other final
+    bank, other lateral logic) it is the deadband trim, bit for bit (the trim flies the
+    deadband channel whatever it is handed)."""
+    truth = nominal_truth("paper")
+    a = trim_gamma0(truth, guidance=GuidanceConfig(lateral="deadband"))
+    b = trim_gamma0(truth, guidance=GuidanceConfig(lateral="predictive"))
+    assert a.gamma0 == b.gamma0 and a.history == b.history

@@ -5,12 +5,19 @@ flies the entry with perfect density knowledge (the oracle estimator) through th
 atmosphere and bisects on gamma0 until the first bank sigma0 solved at guidance start equals
 ``target_sigma0`` (default 90 deg: zero vertical lift, the middle of the control range, so
 guidance keeps equal authority to fly up or down against dispersions).
+
+The entry angle is the mission's, chosen before the lateral logic: the trim always flies the
+paper's deadband channel and its bank profile (``sigma_final``), whatever ``lateral`` the
+guidance it is given selects, so that both lateral channels fly the same entry. Trimmed with
+the predictive channel's 90 deg final bank the entry came out 0.04-0.06 deg shallower on the
+MarsGRAM LAT files, a constant-bank nominal that left the predictive channel no room to
+shorten the range (docs/results.md, "MarsGRAM LAT profiles").
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -51,7 +58,7 @@ def trim_gamma0(
 
     mission = mission or Mission()
     vehicle = vehicle or Vehicle()
-    guidance = guidance or GuidanceConfig()
+    guidance = replace(guidance or GuidanceConfig(), lateral="deadband")
     history: list[tuple[float, float, float]] = []
 
     def first_sigma(g: float) -> float:
