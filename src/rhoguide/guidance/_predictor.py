@@ -55,38 +55,31 @@ def _planar_rates(e, r, gam, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag
 
 
 @njit(cache=True)
+def _planar_rk4(e, y, de, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k1, k2, k3,
+                k4):
+    """One RK4 step of de from (e, y = [r, gamma, s]) given k1, the rates at its start; y is
+    advanced in place. False if a stage left the model (no speed or no drag)."""
+    r, gam = y[0], y[1]
+    ok = _planar_rates(e + 0.5 * de, r + 0.5 * de * k1[0], gam + 0.5 * de * k1[1], sig0, e0, ef,
+                       sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k2)
+    ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k2[0], gam + 0.5 * de * k2[1], sig0, e0,
+                        ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k3)
+    ok &= _planar_rates(e + de, r + de * k3[0], gam + de * k3[1], sig0, e0, ef, sigf, row, h0,
+                        dh, kl, kd, ld, k_drag, rp, k4)
+    if not ok:
+        return False
+    y[0] += de / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+    y[1] += de / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+    y[2] += de / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+    return True
+
+
+@njit(cache=True)
 def predict_planar(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
                    de_max, h_max):
     """Predicted range-to-go z [rad] at ef for initial bank magnitude sig0 [rad]."""
-    n = max(2, int(math.ceil((ef - e0) / de_max)))
-    de = (ef - e0) / n
-    r, gam, s = r0, gam0, s0
-    k1 = [0.0, 0.0, 0.0, 0.0]
-    k2 = [0.0, 0.0, 0.0, 0.0]
-    k3 = [0.0, 0.0, 0.0, 0.0]
-    k4 = [0.0, 0.0, 0.0, 0.0]
-    e = e0
-    rmax = 1.0 + h_max / rp
-    for _ in range(n):
-        ok = _planar_rates(e, r, gam, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
-                           k1)
-        ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k1[0], gam + 0.5 * de * k1[1], sig0,
-                            e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k2)
-        ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k2[0], gam + 0.5 * de * k2[1], sig0,
-                            e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k3)
-        ok &= _planar_rates(e + de, r + de * k3[0], gam + de * k3[1], sig0, e0, ef, sigf, row,
-                            h0, dh, kl, kd, ld, k_drag, rp, k4)
-        if not ok:
-            return SKIP_Z
-        r += de / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        gam += de / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        s += de / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-        e += de
-        if r > rmax and gam > 0.0:
-            return SKIP_Z
-        if r < 1.0:
-            return GROUND_Z + s
-    return s
+    return predict_planar_drag(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld,
+                               k_drag, rp, de_max, de_max, 0.0, h_max)
 
 
 @njit(cache=True)
@@ -95,45 +88,44 @@ def predict_planar_drag(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, l
     """``predict_planar`` with the drag-scaled step of ``_rot_segment_drag``: each RK4 step is
     de = de_fine D / drag_ref within [de_fine, de_max], D the drag at the step's start (the
     energy rates scale as 1/D), the last step ending at ef (two equal steps instead of a
-    sliver). ``drag_ref <= 0``: ``predict_planar`` at the uniform step ``de_fine``."""
-    if drag_ref <= 0.0:
-        return predict_planar(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld,
-                              k_drag, rp, de_fine, h_max)
-    r, gam, s = r0, gam0, s0
+    sliver). ``drag_ref <= 0``: the uniform step, ceil((ef - e0) / de_fine) (at least 2)
+    equal steps."""
+    y = [r0, gam0, s0]
     k1 = [0.0, 0.0, 0.0, 0.0]
     k2 = [0.0, 0.0, 0.0, 0.0]
     k3 = [0.0, 0.0, 0.0, 0.0]
     k4 = [0.0, 0.0, 0.0, 0.0]
-    e = e0
     rmax = 1.0 + h_max / rp
-    while e < ef:
-        ok = _planar_rates(e, r, gam, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
-                           k1)
-        if not ok:
+    uniform = drag_ref <= 0.0
+    n = max(2, int(math.ceil((ef - e0) / de_fine)))
+    de_u = (ef - e0) / n
+    e = e0
+    k = 0
+    while (k < n) if uniform else (e < ef):
+        if not _planar_rates(e, y[0], y[1], sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag,
+                             rp, k1):
             return SKIP_Z
-        de = min(de_max, max(de_fine, de_fine * k1[3] / drag_ref))
-        left = ef - e
-        if de >= left:
-            de = left
-        elif 1.5 * de >= left:
-            de = 0.5 * left
-        ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k1[0], gam + 0.5 * de * k1[1], sig0,
-                            e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k2)
-        ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k2[0], gam + 0.5 * de * k2[1], sig0,
-                            e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k3)
-        ok &= _planar_rates(e + de, r + de * k3[0], gam + de * k3[1], sig0, e0, ef, sigf, row,
-                            h0, dh, kl, kd, ld, k_drag, rp, k4)
-        if not ok:
+        last = False
+        if uniform:
+            de = de_u
+        else:
+            de = min(de_max, max(de_fine, de_fine * k1[3] / drag_ref))
+            left = ef - e
+            if de >= left:
+                de = left
+                last = True
+            elif 1.5 * de >= left:
+                de = 0.5 * left
+        if not _planar_rk4(e, y, de, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
+                           k1, k2, k3, k4):
             return SKIP_Z
-        r += de / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        gam += de / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        s += de / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-        e = ef if de == left else e + de
-        if r > rmax and gam > 0.0:
+        e = ef if last else e + de
+        k += 1
+        if y[0] > rmax and y[1] > 0.0:
             return SKIP_Z
-        if r < 1.0:
-            return GROUND_Z + s
-    return s
+        if y[0] < 1.0:
+            return GROUND_Z + y[2]
+    return y[2]
 
 
 @njit(cache=True)
