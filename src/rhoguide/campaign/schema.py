@@ -88,8 +88,11 @@ def result_to_dataset(params: Sequence[CaseParams], result: Any,
     ``truth_density`` (from ``tables``) and ``min_altitude_m``; with ``measured`` also
     ``features_measured`` (what the estimator saw, noise included)."""
     ds = params_dataset(params)
-    ds["status"] = ("case", np.asarray(result.status).astype(np.int8))
-    ds["status"].attrs.update(status_attrs if status_attrs is not None else _status_attrs())
+    # every per-case variable built first and added in one update (one alignment: adding them
+    # one by one cost about 1 ms per case)
+    new: dict[str, xr.Variable] = {"status": xr.Variable(
+        "case", np.asarray(result.status).astype(np.int8),
+        attrs=dict(status_attrs if status_attrs is not None else _status_attrs()))}
     scalars = {
         "range_to_go_m": ("range_to_go", float, "m",
                           "signed terminal range to go, + undershoot (short of the target)"),
@@ -117,11 +120,13 @@ def result_to_dataset(params: Sequence[CaseParams], result: Any,
         values = getattr(result, attr, None)
         if values is None:  # a result without this quantity (a test double)
             continue
-        ds[name] = ("case", np.asarray(values).astype(dtype))
-        ds[name].attrs.update(units=units, long_name=desc)
+        new[name] = xr.Variable("case", np.asarray(values).astype(dtype),
+                                attrs={"units": units, "long_name": desc})
     for key, values in getattr(result, "extra", {}).get("estimator", {}).items():
-        ds[f"estimator_{key}"] = ("case", np.asarray(values))
-        ds[f"estimator_{key}"].attrs.update(units="1", long_name=f"estimator diagnostic {key}")
+        new[f"estimator_{key}"] = xr.Variable(
+            "case", np.asarray(values),
+            attrs={"units": "1", "long_name": f"estimator diagnostic {key}"})
+    ds = ds.assign(new)
     if record:
         from rhoguide.constants import R_MARS
         from rhoguide.sensors import FEATURES
