@@ -298,8 +298,8 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
     one prediction instead of two; a step that does not reduce |z| is retried once with a
     fresh finite-difference slope (``fd_step``), which is also where a case without memory
     starts; with a fresh slope the step is halved up to 10 times. The slope changes slowly
-    from one 1 Hz call to the next (docs/benchmarks.md: 1.5 instead of 2.2 predictions per
-    call with the oracle).
+    from one 1 Hz call to the next (docs/results.md, "Second round": 1.98 instead of 2.92
+    predictions per solve on 200 oracle cases).
 
     Stopping rule 0: |z| <= tol (z in rad of range: 1e-6 rad = 3.4 m on Mars);
     rule 1 (paper eq. 16): |z dz/dsigma0| <= tol with z and sigma0 in radians.
@@ -326,17 +326,10 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
             out_npred[i] = npred
             out_flag[i] = 3
             continue
-        dz = dz_mem[i]
-        fresh = not (dz == dz) or dz == 0.0 or stop_rule != 0
-        if stop_rule == 0 and abs(z) <= tol:
-            fresh = True  # converged at once: no slope needed
-        elif fresh:
-            h = fd_step if sig + fd_step <= pi else -fd_step
-            z2 = _predict(model, sig + h, sgn[i], erev[i], y, s0[i], e0[i], ef, sigf, row, h0,
-                          dh, kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max,
-                          de_coarse, drag_ref)
-            npred += 1
-            dz = (z2 - z) / h
+        # fresh: dz is a slope of this call; a remembered one (miss rule only: the paper's
+        # rule stops on z dz) is tried first, a missing one is a finite difference below
+        dz = dz_mem[i] if stop_rule == 0 else math.nan
+        fresh = False
         it = 0
         while it < max_iter:
             crit = abs(z) if stop_rule == 0 else abs(z * dz)

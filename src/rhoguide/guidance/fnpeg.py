@@ -119,8 +119,8 @@ class GuidanceConfig:
             [``energy_step``, ``predictor_energy_step``], D the drag at the step's start
             [m/s^2]; 0: the uniform ``energy_step``. The defaults (0.02, 4 m/s^2) take
             1.5-1.6x less CPU per case and move the miss by under 0.5 m mean (300 LSTM cases)
-            and the oracle's downrange by 0.3 m (docs/benchmarks.md). The rotating predictor
-            (``rotation=True``) keeps the uniform step.
+            and the oracle's downrange by 0.3 m (docs/results.md, "Second round"). The
+            rotating predictor (``rotation=True``) keeps the uniform step.
     """
 
     sigma_final: float = 70.0 * DEG
