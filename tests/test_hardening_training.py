@@ -367,3 +367,21 @@ def test_campaign_option_changes_the_flight(tmp_path, name):
     a = _BASE_MISS[key]
     b = _one_case(tmp_path / "alt", **base, **change)
     assert a != b, f"{name} left the miss at {a} m"
+
+
+def test_training_threads_are_capped_at_the_cpus_and_recorded(ds, tmp_path, monkeypatch):
+    """A thread count above the CPUs this process may use is capped (oversubscribed threads
+    spin-wait against each other); the count training ran on is in environment.json."""
+    import os
+
+    from rhoguide.learning.train import effective_threads
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert effective_threads(8) == 2
+    assert effective_threads(1) == 1
+    assert effective_threads(2) == 2
+    before = torch.get_num_threads()
+    train(ds, replace(TINY, epochs=1, num_threads=1), tmp_path, progress=False)
+    env = json.loads((tmp_path / "environment.json").read_text())
+    assert env["torch_threads"] == 1
+    assert torch.get_num_threads() == before  # restored after training

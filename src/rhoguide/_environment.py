@@ -47,13 +47,15 @@ def git_commit(path: str | os.PathLike[str] | None = None) -> dict[str, Any] | N
 def environment_info(command: list[str] | None = None) -> dict[str, Any]:
     """Versions and machine: ``python``, one key per :data:`PACKAGES` entry (None if not
     installed), ``platform``, ``machine``, ``device`` (the CUDA device name when torch is
-    already imported and sees one, else "cpu"), ``git`` (:func:`git_commit`), ``command``
+    already imported and sees one, else "cpu"), ``torch_threads`` (torch's intra-op threads, when
+    torch is already imported), ``git`` (:func:`git_commit`), ``command``
     (the command line, default ``sys.argv``) and ``cwd``."""
     info: dict[str, Any] = {"python": sys.version.split()[0]}
     info.update({name: package_version(name) for name in PACKAGES})
     info.update(platform=platform.platform(), machine=platform.machine(), device="cpu")
     torch = sys.modules.get("torch")
     if torch is not None:
+        info["torch_threads"] = int(torch.get_num_threads())
         try:
             if torch.cuda.is_available():
                 info["device"] = torch.cuda.get_device_name(0)

@@ -51,7 +51,9 @@ from rhoguide.learning.model import (
 )
 
 #: ``TrainConfig`` fields that must match for ``train(resume=True)`` to continue a run: all that
-#: change the result. ``epochs`` may grow; ``device`` and ``num_threads`` change only speed.
+#: change the result. ``epochs`` may grow; ``device`` and ``num_threads`` change the speed
+#: (and the weights at the last bit: a run resumed with another count is deterministic but not
+#: bit-identical to an uninterrupted one).
 RESUME_MUST_MATCH: tuple[str, ...] = (
     "batch_size", "lr0", "decay", "clip_norm", "clip", "seed", "hidden", "layers", "dropout",
     "n_train", "n_val", "loss_weighting", "inputs", "baseline",
@@ -76,8 +78,12 @@ class TrainConfig:
     dropout: float = 0.2
     n_train: int = 4000
     n_val: int = 1000
-    #: torch intra-op CPU threads during training (None: leave torch's setting). On a
-    #: loaded 2-core machine 2 threads were measured 8-20x slower than 1 for hidden 64.
+    #: torch intra-op CPU threads during training (None: leave torch's setting), capped at the
+    #: CPUs available (``effective_threads``). The trained weights depend on it at the last bit
+    #: (the reductions are split differently; each count is deterministic). Measured for the
+    #: quick network (2 x 64, batch 32, 1500 cases of ~145 steps) on this 2-core machine: 4.06 s
+    #: per epoch with 1 thread, 2.69 s with 2 when nothing else runs, but 9.7 s with 2 against
+    #: 3.7 s with 1 while another process keeps one core busy (the threads spin-wait).
     num_threads: int | None = None
     #: "uniform": the paper's masked MSE, every valid (step, altitude) alike. "information":
     #: each element weighted by 1 / (v + LOSS_WEIGHT_FLOOR), v the conditional variance of the
@@ -143,11 +149,21 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
+def effective_threads(num_threads: int) -> int:
+    """The torch threads a training run asking for ``num_threads`` gets: at most the CPUs this
+    process may run on (``os.sched_getaffinity`` where the platform has it)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on every platform (macOS, Windows)
+        cpus = os.cpu_count() or 1
+    return max(1, min(int(num_threads), cpus))
+
+
 @contextlib.contextmanager
 def _deterministic(num_threads: int | None = None) -> Iterator[None]:
     prev_threads = torch.get_num_threads()
     if num_threads:
-        torch.set_num_threads(num_threads)
+        torch.set_num_threads(effective_threads(num_threads))
     prev = torch.are_deterministic_algorithms_enabled()
     prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()
     os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
@@ -209,7 +225,6 @@ def train(
     last_path, best_path = out / "last.pt", out / "best.pt"
     history_path, plot_path = out / "history.json", out / "loss.png"
     _claim_folder(out, resume)
-    write_environment(out / ENVIRONMENT_FILE)  # versions, commit, command line, device
     ds = dataset if isinstance(dataset, xr.Dataset) else open_dataset(dataset)
     if init_model is not None:
         mc = init_model.config
@@ -225,6 +240,8 @@ def train(
     device = resolve_device(config.device)
 
     with _deterministic(config.num_threads):
+        # versions, commit, command line, device and the torch threads training runs on
+        write_environment(out / ENVIRONMENT_FILE)
         torch.manual_seed(config.seed)
         gen = torch.Generator().manual_seed(config.seed)
         model = DensityLSTM(

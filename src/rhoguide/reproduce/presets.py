@@ -54,7 +54,7 @@ TRAINING_DISPERSIONS = (
 
 def _quick() -> StudyPreset:
     train = TrainConfig(epochs=250, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2,
-                        dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=1,
+                        dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=2,
                         inputs="deviation", baseline="measured")
     cur = CurriculumConfig(cases=2000, seed=100, train=train, retrain_epochs=60,
                            max_iterations=5, min_iterations=2, tolerance=0.03,
@@ -78,8 +78,11 @@ def _paper() -> StudyPreset:
 #: 2x256 -> 2x64 (~7x cheaper per step); epochs 500 -> 250 for the first training, 60 for
 #: each warm-started retraining and 40 for the noisy retraining; mini-batch 128 -> 32 (more
 #: optimiser steps on the smaller split); at most 5 curriculum iterations instead of "until
-#: converged" (the paper needed 13); one torch thread (two spin-wait on a busy 2-core CPU,
-#: measured 8-20x slower). Physics, guidance, dispersions, noise and statistics are the paper's.
+#: converged" (the paper needed 13); two torch threads (capped at the CPUs available: 1.51x
+#: faster per epoch than one on an idle 2-core machine, 4.06 -> 2.69 s, but 2.6x slower than
+#: one while another process keeps a core busy, because the threads spin-wait; the reproduction
+#: runs its stages one after another, so nothing of its own competes). Physics, guidance,
+#: dispersions, noise and statistics are the paper's.
 #: quick also feeds the network the "deviation" input (the measured log density less its
 #: altitude trend, ``rhoguide.learning.model.INPUTS``): on the same 2000-case data and split
 #: after 250 epochs it lowered the mean error at guidance start from 9.25 to 8.71 % at the
