@@ -14,17 +14,40 @@ import numpy as np
 def spherical_to_cartesian(sph: np.ndarray) -> np.ndarray:
     """(..., 6) [r, lon, lat, V, gamma, psi] -> (..., 6) [x, y, z, vx, vy, vz] Mars-fixed."""
     sph = np.asarray(sph, dtype=float)
-    r, lon, lat, v, gam, psi = np.moveaxis(sph, -1, 0)
+    out = np.empty(sph.shape)
+    up = _local_axes(sph, out[..., 3:])
+    r = sph[..., 0]
+    for k in range(3):
+        out[..., k] = r * up[k]
+    return out
+
+
+def cartesian_velocity(sph: np.ndarray) -> np.ndarray:
+    """(..., 6) [r, lon, lat, V, gamma, psi] -> (..., 3) Mars-fixed velocity [vx, vy, vz]
+    (the velocity part of ``spherical_to_cartesian``, without the position)."""
+    sph = np.asarray(sph, dtype=float)
+    out = np.empty(sph.shape[:-1] + (3,))
+    _local_axes(sph, out)
+    return out
+
+
+def _local_axes(sph: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Write the Mars-fixed velocity of spherical states into ``vel`` (..., 3) and return the
+    local up unit vector's three components. Velocity = V sin(gamma) up + V cos(gamma)
+    (sin(psi) east + cos(psi) north), with up, east, north the local unit vectors."""
+    lon, lat, v, gam, psi = (sph[..., k] for k in range(1, 6))
     cl, sl, cp, sp = np.cos(lon), np.sin(lon), np.cos(lat), np.sin(lat)
-    # local unit vectors: up, east, north
-    up = np.stack([cp * cl, cp * sl, sp])
-    east = np.stack([-sl, cl, np.zeros_like(sl)])
-    north = np.stack([-sp * cl, -sp * sl, cp])
+    up = (cp * cl, cp * sl, sp)
+    east = (-sl, cl)  # the east vector has no z component
+    north = (-sp * cl, -sp * sl, cp)
     vu = v * np.sin(gam)
     vh = v * np.cos(gam)
-    vel = vu * up + vh * np.sin(psi) * east + vh * np.cos(psi) * north
-    pos = r * up
-    return np.moveaxis(np.concatenate([pos, vel]), 0, -1)
+    ve = vh * np.sin(psi)
+    vn = vh * np.cos(psi)
+    for k in range(2):
+        vel[..., k] = vu * up[k] + ve * east[k] + vn * north[k]
+    vel[..., 2] = vu * up[2] + vn * north[2]
+    return up
 
 
 def cartesian_to_spherical(x: np.ndarray) -> np.ndarray:

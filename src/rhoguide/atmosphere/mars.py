@@ -180,6 +180,15 @@ def _rethermalise(h: np.ndarray, p: np.ndarray, t: np.ndarray, eps: np.ndarray
     return p2 / (R_GAS_MARS * t2), p2, t2
 
 
+@lru_cache(maxsize=16)
+def _fitted_mean_density(latitude: float) -> np.ndarray:
+    """exp(``fitted_mean_log_density``) on TRUTH_GRID, cached by latitude: the part of the mean
+    that a campaign's cases share (their dust and wave offset differ case by case)."""
+    out = np.exp(fitted_mean_log_density(TRUTH_GRID.values, latitude))
+    out.setflags(write=False)
+    return out
+
+
 @lru_cache(maxsize=256)
 def _mean_arrays(
     dust: float, wave_offset: float, latitude: float,
@@ -191,7 +200,7 @@ def _mean_arrays(
     column re-integrated hydrostatically with its surface pressure kept (before the wave
     offset); (0, 0, seed) leaves the mean unchanged."""
     h = TRUTH_GRID.values
-    rho = np.exp(fitted_mean_log_density(h, latitude)) * dust_factor(h, dust)
+    rho = _fitted_mean_density(latitude) * dust_factor(h, dust)
     p = hydrostatic_pressure(h, rho)
     t = p / (rho * R_GAS_MARS)
     if thermal[0] != 0.0 or thermal[1] != 0.0:
@@ -243,7 +252,8 @@ class MarsAtmosphere(Atmosphere):
         rho_m, p_m, t_m = _mean_arrays(
             self.dust, self.wave_offset, self.latitude,
             (float(self.thermal_offset), float(self.thermal_sd), self.thermal_seed))
-        self._mean = AtmosphereTable(TRUTH_GRID, rho_m, p_m, t_m, sound_speed(t_m))
+        self._mean_profile = (rho_m, p_m, t_m)
+        self._mean: AtmosphereTable | None = None  # built by mean_state when first asked
         h = TRUTH_GRID.values
         z = gauss_markov(TRUTH_GRID, self.correlation_length, np.random.default_rng(self.seed))
         sig = relative_sigma(h)
@@ -278,6 +288,9 @@ class MarsAtmosphere(Atmosphere):
 
     def mean_state(self, altitude: ArrayLike) -> AtmosphereState:
         """The unperturbed state (dust and wave offset included, no random perturbation)."""
+        if self._mean is None:
+            rho_m, p_m, t_m = self._mean_profile
+            self._mean = AtmosphereTable(TRUTH_GRID, rho_m, p_m, t_m, sound_speed(t_m))
         return self._mean.state(altitude)
 
     def table(self, grid: AltitudeGrid = TRUTH_GRID) -> AtmosphereTable:

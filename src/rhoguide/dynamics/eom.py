@@ -106,14 +106,6 @@ def _energy(x, rp, vscale2):
 
 
 @njit(cache=True)
-def _aero_magnitude(x, row, h0, dh, inv2beta, ld, rp):
-    rn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
-    v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
-    d = math.exp(interp_log(row, h0, dh, rn - rp)) * v2 * inv2beta
-    return d * math.sqrt(1.0 + ld * ld)
-
-
-@njit(cache=True)
 def _heating(x, row, h0, dh, rp, kq):
     """Sutton-Graves stagnation-point heat rate kq sqrt(rho) V^3 [W/m^2] (kq = k / sqrt(r_n))
     and dynamic pressure rho V^2 / 2 [Pa] of one state."""
@@ -121,6 +113,18 @@ def _heating(x, row, h0, dh, rp, kq):
     v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
     rho = math.exp(interp_log(row, h0, dh, rn - rp))
     return kq * math.sqrt(rho) * v2 * math.sqrt(v2), 0.5 * rho * v2
+
+
+@njit(cache=True)
+def _step_samples(x, row, h0, dh, inv2beta, ld, rp, kq):
+    """The sensed aerodynamic load [m/s^2] (drag and lift together), the heat rate and dynamic
+    pressure of ``_heating`` and the height above the reference sphere of one state, from one
+    density lookup."""
+    rn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+    v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+    rho = math.exp(interp_log(row, h0, dh, rn - rp))
+    load = rho * v2 * inv2beta * math.sqrt(1.0 + ld * ld)
+    return load, kq * math.sqrt(rho) * v2 * math.sqrt(v2), 0.5 * rho * v2, rn - rp
 
 
 @njit(cache=True)
@@ -191,16 +195,13 @@ def propagate_kernel(
             for j in range(6):
                 xc[j] = xn[j]
             tc += dt
-            load = _aero_magnitude(xc, row, h0, dh, inv2beta, ld, rp)
+            load, q_new, q_dyn, hgt = _step_samples(xc, row, h0, dh, inv2beta, ld, rp, kq)
             if load > peak_load[i]:
                 peak_load[i] = load
-            q_new, q_dyn = _heating(xc, row, h0, dh, rp, kq)
             heat_load[i] += 0.5 * (q_prev + q_new) * dt
             q_prev = q_new
             peak_heat[i] = max(peak_heat[i], q_new)
             peak_q[i] = max(peak_q[i], q_dyn)
-            rn = math.sqrt(xc[0] * xc[0] + xc[1] * xc[1] + xc[2] * xc[2])
-            hgt = rn - rp
             if hgt < h_floor:
                 status[i] = CRASHED
                 break

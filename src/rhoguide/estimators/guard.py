@@ -37,7 +37,7 @@ from rhoguide.atmosphere.base import ONBOARD_GRID
 from rhoguide.constants import ACTIVATION_LOAD, R_MARS
 from rhoguide.errors import check_range
 from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
-from rhoguide.frames import spherical_to_cartesian
+from rhoguide.frames import cartesian_velocity
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ def sensed_drag_lift(measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Drag and lift magnitudes [m/s^2] from measurement rows (N, 10): the sensed
     aerodynamic acceleration split along and across the Mars-relative velocity."""
     m = np.asarray(measurements, dtype=np.float64)
-    v = spherical_to_cartesian(m[:, :6])[:, 3:]
+    v = cartesian_velocity(m[:, :6])
     vhat = v / np.linalg.norm(v, axis=1, keepdims=True)
     a = m[:, 6:9]
     drag = -np.sum(a * vhat, axis=1)
@@ -88,14 +88,16 @@ def sensed_drag_lift(measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return drag, lift
 
 
-def _at_altitude(log_density: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Row-wise linear interpolation of ln rho rows on ``ONBOARD_GRID`` at altitudes h (N,)."""
+def _at_altitude(log_density: np.ndarray, rows: np.ndarray, h: np.ndarray,
+                 offset: np.ndarray) -> np.ndarray:
+    """Linear interpolation of the ln rho rows ``rows`` of ``log_density`` (on
+    ``ONBOARD_GRID``), each shifted by ``offset`` (one per row), at altitudes h (one per row)."""
     g = ONBOARD_GRID
     u = np.clip((h - g.start) / g.step, 0.0, g.count - 1.0)
     i = np.minimum(u.astype(np.intp), g.count - 2)
     w = u - i
-    rows = np.arange(h.size)
-    return (1.0 - w) * log_density[rows, i] + w * log_density[rows, i + 1]
+    return ((1.0 - w) * (log_density[rows, i] + offset)
+            + w * (log_density[rows, i + 1] + offset))
 
 
 class DensityGuard:
@@ -140,8 +142,14 @@ class DensityGuard:
         h = mo[:, 0] - R_MARS
         with np.errstate(divide="ignore", invalid="ignore"):
             ln_meas = np.log(self.k_drag * drag / mo[:, 3] ** 2)
-        prof = np.stack([_effective(primary, on), _effective(fallback, on)])  # (2, k, grid)
-        r_c = np.abs(_at_altitude(prof[0], h) - ln_meas)
+        # ln of the density each estimator's drag sees, ln rho + ln(drag_scale): the primary at
+        # the current altitude, both on the snapshot grid (only what the checks read)
+        scale_p = np.log(primary.drag_scale[on])
+        r_c = np.abs(_at_altitude(primary.log_density, on, h, scale_p) - ln_meas)
+        snap = np.empty((on.size, 2, _SNAP_ALT.size), dtype=np.float32)
+        snap[:, 0] = primary.log_density[on, ::_SNAP_EVERY] + scale_p[:, None]
+        snap[:, 1] = (fallback.log_density[on, ::_SNAP_EVERY]
+                      + np.log(fallback.drag_scale[on])[:, None])
         size = 2 * c.lag
         age = self._age[on]
         # r_f[k, j]: forecast residual of estimator j (primary, fallback) at lead (k + 1) lag
@@ -154,7 +162,7 @@ class DensityGuard:
                 for j in range(2):
                     r_f[k, j, due[k]] = np.abs(
                         _interp_rows(_SNAP_ALT, old[:, j], h[due[k]]) - ln_meas[due[k]])
-        self._ring[age % size, :, on] = prof[:, :, _SNAP_IDX].transpose(1, 0, 2)
+        self._ring[age % size, :, on] = snap
         self._age[on] += 1
         finite = np.isfinite(r_c) & np.isfinite(r_f).all(axis=(0, 1))
         r_c = np.where(finite, r_c, 0.0)
@@ -210,13 +218,8 @@ class DensityGuard:
 #: Forecast checks at both leads before the skill comparison may switch a case.
 _MIN_SCORED = 3
 #: Forecast snapshots keep every 4th node of ``ONBOARD_GRID`` (2 km): 0..160 km.
-_SNAP_IDX = np.arange(0, ONBOARD_GRID.count, 4)
-_SNAP_ALT = ONBOARD_GRID.values[_SNAP_IDX]
-
-
-def _effective(od: OnboardDensity, rows: np.ndarray) -> np.ndarray:
-    """ln of the density the predictor's drag sees: ln rho + ln(drag_scale), for ``rows``."""
-    return od.log_density[rows] + np.log(od.drag_scale[rows])[:, None]
+_SNAP_EVERY = 4
+_SNAP_ALT = ONBOARD_GRID.values[::_SNAP_EVERY]
 
 
 def _interp_rows(x: np.ndarray, y: np.ndarray, h: np.ndarray) -> np.ndarray:

@@ -60,11 +60,13 @@ def _apply(
 ) -> np.ndarray:
     n = eta.shape[0]
     out = np.empty((n, low.size))
+    n_low = m.shape[0]  # the grid points at or below the top target altitude come first
     e = np.maximum(eta @ m.T, 0.0)  # eta >= 0 <=> rho <= 1 kg/m^3 (guards the extrapolation)
-    out[:, low] = -(e * e) * _LN10
+    np.multiply(e, e, out=out[:, :n_low])
+    out[:, :n_low] *= -_LN10
     top = -(eta[:, -1] ** 2) * _LN10
     below = -(eta[:, -2] ** 2) * _LN10
-    out[:, high] = top[:, None] + slope_top[None, :] * (top - below)[:, None]
+    out[:, n_low:] = top[:, None] + slope_top[None, :] * (top - below)[:, None]
     return out
 
 

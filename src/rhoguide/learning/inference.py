@@ -16,7 +16,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rhoguide.learning.export import ModelArrays, arrays_from_model
-from rhoguide.learning.measured import MeasuredBaseline, log_density_to_eta
+from rhoguide.learning.measured import (
+    MeasuredBaseline,
+    density_deviation,
+    log_density_to_eta,
+)
 from rhoguide.learning.spec import model_inputs
 from rhoguide.learning.uncertainty import LOG_SIGMA_MAX, LOG_SIGMA_MIN, SpreadExtraState
 
@@ -63,8 +67,8 @@ class NumpyLSTMStepper:
         self._w_out = _f64(st["head.weight"]).T.astype(dt)
         self._b_out = _f64(st["head.bias"]).astype(dt)
         ref = arrays.reference
-        self._inputs = partial(model_inputs, inputs=cfg.inputs,
-                               reference=None if ref is None else ref.copy())
+        self._reference = None if ref is None else np.array(ref, dtype=np.float64)
+        self._inputs = partial(model_inputs, inputs=cfg.inputs, reference=self._reference)
         self.baseline = _make_baseline(arrays)
         self._f_mean = _f64(st["feature_mean"])
         self._f_std = _f64(st["feature_std"])
@@ -110,10 +114,12 @@ class NumpyLSTMStepper:
             gates = inp @ self._w_ih[layer]
             gates += h[layer] @ self._w_hh[layer]
             gates += self._b[layer]
-            i = _sigmoid(gates[:, :hd])
-            f = _sigmoid(gates[:, hd : 2 * hd])
-            g = np.tanh(gates[:, 2 * hd : 3 * hd])
-            o = _sigmoid(gates[:, 3 * hd :])
+            # in place, the input and forget gates together (adjacent columns)
+            _sigmoid(gates[:, : 2 * hd], out=gates[:, : 2 * hd])
+            np.tanh(gates[:, 2 * hd : 3 * hd], out=gates[:, 2 * hd : 3 * hd])
+            _sigmoid(gates[:, 3 * hd :], out=gates[:, 3 * hd :])
+            i, f = gates[:, :hd], gates[:, hd : 2 * hd]
+            g, o = gates[:, 2 * hd : 3 * hd], gates[:, 3 * hd :]
             c_new = f * c[layer] + i * g
             h_new = o * np.tanh(c_new)
             c[layer] = c_new
@@ -128,14 +134,16 @@ class NumpyLSTMStepper:
         Returns eta ``(N, 39)`` (float64; inactive rows keep their last output)."""
         raw = np.asarray(x_raw, dtype=np.float64)
         base = None if self.baseline is None else self.baseline.step(raw, active)
-        x_in = self._inputs(raw)
+        # the measured deviation, once for the inputs and the spread features
+        dev = None if self._reference is None else density_deviation(raw, self._reference)
+        x_in = self._inputs(raw, deviation=dev)
         xn = np.nan_to_num((x_in - self._f_mean) / self._f_std, nan=0.0).astype(self.dtype)
         if active is None or bool(np.all(active)):
             self.eta = self._advance(xn, self.h, self.c)
             if base is not None:
                 self.eta += log_density_to_eta(base)
             if self.log_sigma is not None:
-                self.log_sigma = self._spread(self._top, self._extra.step(raw))
+                self.log_sigma = self._spread(self._top, self._extra.step(raw, None, dev))
             self.steps += 1
             return self.eta
         rows = np.flatnonzero(active)
@@ -147,7 +155,8 @@ class NumpyLSTMStepper:
         if base is not None:
             self.eta[rows] += log_density_to_eta(base[rows])
         if self.log_sigma is not None:
-            self.log_sigma[rows] = self._spread(self._top, self._extra.step(raw, rows)[rows])
+            self.log_sigma[rows] = self._spread(self._top,
+                                                self._extra.step(raw, rows, dev)[rows])
         for layer in range(len(h)):
             self.h[layer][rows] = h[layer]
             self.c[layer][rows] = c[layer]

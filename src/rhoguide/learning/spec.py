@@ -50,13 +50,16 @@ class ModelConfig:
         return self.inputs == "deviation" or self.baseline == "measured"
 
 
-def model_inputs(features: np.ndarray, inputs: str, reference: np.ndarray | None) -> np.ndarray:
-    """Raw features (..., 10) -> the network's raw inputs (..., n_inputs), float64."""
+def model_inputs(features: np.ndarray, inputs: str, reference: np.ndarray | None,
+                 deviation: np.ndarray | None = None) -> np.ndarray:
+    """Raw features (..., 10) -> the network's raw inputs (..., n_inputs), float64.
+    ``deviation``: ``density_deviation(features, reference)`` when the caller has it already."""
     x = np.asarray(features, dtype=np.float64)
     if inputs == "measured":
         return x
     if inputs == "deviation":
         if reference is None:
             raise ValueError("inputs='deviation' needs the fitted reference trend")
-        return np.concatenate([x, density_deviation(x, reference)[..., None]], axis=-1)
+        d = density_deviation(x, reference) if deviation is None else deviation
+        return np.concatenate([x, d[..., None]], axis=-1)
     raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")

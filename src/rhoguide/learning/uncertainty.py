@@ -100,11 +100,13 @@ class SpreadExtraState:
         self.ema = np.full(n, np.nan)
         self.current = np.zeros((n, len(SPREAD_EXTRA)))
 
-    def step(self, x_raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-        """Advance the rows ``rows`` (all when None); returns the current extras (N, 4)."""
+    def step(self, x_raw: np.ndarray, rows: np.ndarray | None = None,
+             deviation: np.ndarray | None = None) -> np.ndarray:
+        """Advance the rows ``rows`` (all when None); returns the current extras (N, 4).
+        ``deviation``: the measured deviation of every row (N,), when the caller has it."""
         x = np.asarray(x_raw, dtype=np.float64)
         sel = slice(None) if rows is None else rows
-        d = _deviation(x[sel], self.reference)
+        d = _deviation(x[sel], self.reference) if deviation is None else deviation[sel]
         ok = np.isfinite(d)
         ema = self.ema[sel]
         first = ok & ~np.isfinite(ema)
