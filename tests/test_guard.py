@@ -133,3 +133,29 @@ def test_generalize_on_two_small_sources(tmp_path):
     r = CliRunner().invoke(app, ["generalize", "--sources", "gram:/nonexistent.txt.gz",
                                  "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "Traceback" not in r.output
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="needs ../shared/data/marsgram")
+def test_generalize_flies_the_lateral_channel_it_is_given(tmp_path):
+    """``--lateral predictive`` reaches every campaign of the protocol (their config.json) and
+    the result; a bad channel is refused before anything flies."""
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+
+    args = ["generalize", "--cases", "2", "--out", str(tmp_path), "--json", "--lateral",
+            "predictive", "--sources", f"gram:{SHARED / 'LAT20N.txt.gz'}"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    result = json.loads(r.output.strip().splitlines()[-1])
+    assert result["lateral"] == "predictive"
+    for est in ("lstm", "fading-memory", "oracle"):
+        cfg = json.loads((tmp_path / "LAT20N" / est / "config.json").read_text())
+        assert cfg["guidance"]["lateral"] == "predictive"
+    # perfect density and the predictive channel: within 0.1 km (0.027 km mean measured on
+    # 200 LAT20N cases, p99 0.061 km)
+    assert result["sources"][0]["estimators"]["oracle"]["max_km"] < 0.1
+    assert (tmp_path / "generalize.md").read_text().startswith("Lateral channel: predictive")
+    r = CliRunner().invoke(app, ["generalize", "--lateral", "sideways", "--sources",
+                                 f"gram:{SHARED / 'LAT20N.txt.gz'}", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "Traceback" not in r.output

@@ -78,6 +78,7 @@ def generalize(
     progress: bool = False,
     resume: bool = True,
     estimator_options: dict[str, Any] | None = None,
+    lateral: str = "deadband",
 ) -> dict[str, Any]:
     """Fly ``estimator`` (``model`` for the lstm), the fading-memory filter and the oracle on
     each source and write ``OUT/generalize.json`` and ``OUT/generalize.md``.
@@ -88,9 +89,15 @@ def generalize(
         cases: cases per source (default: every profile of the source).
         seed: campaign seed (the noise stream; profiles are taken in order).
         resume: reuse finished campaigns in ``out`` (they are checked against the config).
+        lateral: the guidance lateral channel of every flight (``GuidanceConfig.lateral``):
+            "deadband" (the paper's) or "predictive".
     """
     if not sources:
         raise ConfigError("--sources: give at least one gram:PATH source")
+    from rhoguide.guidance.fnpeg import LATERAL_MODES
+
+    if lateral not in LATERAL_MODES:
+        raise ConfigError(f"lateral = {lateral!r}: allowed {', '.join(LATERAL_MODES)}")
     out = Path(out)
     options = dict(estimator_options or {})
     if model is not None:
@@ -112,7 +119,7 @@ def generalize(
         rows: dict[str, dict[str, float]] = {}
         for est in (estimator, *REFERENCES):
             cfg = CampaignConfig(estimator=est, cases=n, dispersions=spec.name, seed=seed,
-                                 gamma0=gamma0,
+                                 gamma0=gamma0, guidance={"lateral": lateral},
                                  estimator_options=options if est == estimator else {})
             camp_dir = out / tag / est
             res = run_campaign(cfg, camp_dir, workers=workers, backend=backend,  # type: ignore[arg-type]
@@ -137,7 +144,7 @@ def generalize(
                                                    / rows["fading-memory"]["mean_km"])
         reports.append(SourceReport(tag, n, rows))
     result = {"estimator": estimator, "model": None if model is None else str(model),
-              "seed": seed, "sources": [r.to_dict() for r in reports]}
+              "seed": seed, "lateral": lateral, "sources": [r.to_dict() for r in reports]}
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "generalize.json", result)
     write_text_atomic(out / "generalize.md", markdown_table(result))
@@ -147,7 +154,9 @@ def generalize(
 def markdown_table(result: dict[str, Any]) -> str:
     """The per-source table of a :func:`generalize` result."""
     est = result["estimator"]
-    lines = [
+    lines = [] if result.get("lateral", "deadband") == "deadband" else [
+        f"Lateral channel: {result['lateral']}.", ""]
+    lines += [
         f"| source | cases | {est} mean / p99 / max km | within 2 km | filter mean / p99 km "
         "| oracle mean km | worse than filter by >1 km | guard cases / steps |",
         "|---|---|---|---|---|---|---|---|",

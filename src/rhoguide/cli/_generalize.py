@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from rhoguide.cli import app
-from rhoguide.cli._common import emit_json, friendly_errors
+from rhoguide.cli._common import Lateral, emit_json, friendly_errors
 
 
 @app.command()
@@ -20,6 +20,7 @@ def generalize(
     cases: Annotated[int | None, typer.Option(help="cases per source (default: every profile)")] = None,  # noqa: E501
     seed: Annotated[int, typer.Option(help="campaign seed (>= 0)")] = 2,
     guard: Annotated[bool, typer.Option(help="lstm: the runaway guard (fall back to the fading-memory filter)")] = True,  # noqa: E501
+    lateral: Annotated[Lateral, typer.Option(help="guidance lateral channel of every flight: deadband (the paper's) | predictive")] = Lateral.deadband,  # noqa: E501
     workers: Annotated[int, typer.Option(help="worker processes")] = 1,
     out: Annotated[Path, typer.Option(help="output directory")] = Path("runs/generalize"),
     json_out: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
@@ -34,7 +35,8 @@ def generalize(
         raise ConfigError(f"--cases = {cases}: must be >= 1")
     options = {} if guard or estimator != "lstm" else {"guard": False}
     result = run(sources, out, model=model, estimator=estimator, cases=cases, seed=seed,
-                 workers=workers, progress=not json_out, estimator_options=options)
+                 workers=workers, progress=not json_out, estimator_options=options,
+                 lateral=lateral.value)
     if json_out:
         emit_json(result)
     else:

@@ -209,7 +209,7 @@ def reproduce(
         def do_generalize() -> None:
             generalize(list(sources), out / "generalize", model=final_model,
                        cases=preset.compare_cases, workers=workers, backend=backend,
-                       progress=progress)
+                       progress=progress, lateral=preset.lateral)
 
         stage("generalize", do_generalize)
 
