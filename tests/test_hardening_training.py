@@ -385,3 +385,28 @@ def test_training_threads_are_capped_at_the_cpus_and_recorded(ds, tmp_path, monk
     env = json.loads((tmp_path / "environment.json").read_text())
     assert env["torch_threads"] == 1
     assert torch.get_num_threads() == before  # restored after training
+
+
+def test_early_stopping_runs_the_same_epochs_and_resumes_stopped(ds, tmp_path):
+    """``patience`` ends a run once that many epochs have not improved on the best; the epochs
+    it ran are those of the full run bit for bit (the schedule counts mini-batches), and a
+    resumed run that had stopped trains nothing more."""
+    full = train(ds, replace(TINY, epochs=12, lr0=3e-2), tmp_path / "full", progress=False)
+    val = full.history["val_loss"]
+    best, best_epoch, stop = float("inf"), 0, len(val)
+    for e, v in enumerate(val, start=1):  # where patience 2 ends the full run's history
+        if v < best:
+            best, best_epoch = v, e
+        if e - best_epoch >= 2:
+            stop = e
+            break
+    assert stop < 12  # lr0 3e-2 on this small set: the validation loss stalls within 12
+    short = train(ds, replace(TINY, epochs=12, lr0=3e-2, patience=2), tmp_path / "short",
+                  progress=False)
+    assert len(short.history["epoch"]) == stop and short.best_epoch == best_epoch
+    assert short.history["val_loss"] == val[:stop]
+    again = train(ds, replace(TINY, epochs=12, lr0=3e-2, patience=2), tmp_path / "short",
+                  resume=True, progress=False)
+    assert again.history["epoch"] == short.history["epoch"]
+    with pytest.raises(ValueError, match="patience"):
+        TrainConfig(patience=0)

@@ -78,6 +78,8 @@ def train_cmd(
     dataset: Annotated[Path, typer.Option("--dataset", help="data set from `rhoguide dataset`")],
     preset: Annotated[PresetChoice, typer.Option("--preset", help="training preset")] = PresetChoice.quick,  # noqa: E501
     epochs: Annotated[int | None, typer.Option("--epochs", help="override the preset")] = None,
+    patience: Annotated[int | None, typer.Option("--patience", help="stop once this many epochs in a row have not lowered the best validation loss (default: the preset's; none: run every epoch)")] = None,  # noqa: E501
+    threads: Annotated[int | None, typer.Option("--threads", help="torch CPU threads (capped at the CPUs available; default: the preset's)")] = None,  # noqa: E501
     device: Annotated[DeviceChoice, typer.Option("--device", help="where the LSTM trains")] = DeviceChoice.auto,  # noqa: E501
     out: Annotated[Path, typer.Option("--out", help="output folder")] = Path("runs/lstm"),
     resume: Annotated[bool, typer.Option("--resume", help=(
@@ -119,17 +121,15 @@ def train_cmd(
     try:
         cfg = get_preset(str(preset), epochs=epochs, device=str(device), seed=seed, n_train=n_train,
                          n_val=n_val, inputs=inputs, loss_weighting=loss_weighting,
-                         baseline=baseline)
+                         baseline=baseline, patience=patience, num_threads=threads)
         init = None
         if init_model is not None:
             from rhoguide.learning.model import load_checkpoint
 
             init, _ = load_checkpoint(init_model)
+        # train() writes OUT/environment.json (with the torch threads it ran on)
         result = train(_open_data(dataset), cfg, out, resume=resume,
                        progress=progress and not as_json, init_model=init)
-        from rhoguide._environment import write_environment
-
-        write_environment(Path(out) / "environment.json")
     except (ValueError, RuntimeError) as exc:
         raise ConfigError(str(exc)) from None
     h = result.history

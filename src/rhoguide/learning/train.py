@@ -51,7 +51,8 @@ from rhoguide.learning.model import (
 )
 
 #: ``TrainConfig`` fields that must match for ``train(resume=True)`` to continue a run: all that
-#: change the result. ``epochs`` may grow; ``device`` and ``num_threads`` change the speed
+#: change the result. ``epochs`` may grow and ``patience`` change (they set where a run stops,
+#: not what its epochs compute); ``device`` and ``num_threads`` change the speed
 #: (and the weights at the last bit: a run resumed with another count is deterministic but not
 #: bit-identical to an uninterrupted one).
 RESUME_MUST_MATCH: tuple[str, ...] = (
@@ -65,6 +66,11 @@ class TrainConfig:
     """Training options; defaults are the paper's (s. IV.C) except ``epochs``."""
 
     epochs: int = 500
+    #: early stopping: end the run once this many epochs in a row have not lowered the best
+    #: validation loss (None: always ``epochs``). The epochs run are the same either way (the
+    #: learning-rate schedule counts mini-batches, not the planned epochs), so ``best.pt`` is the
+    #: one of the full run whenever its best epoch comes within ``patience`` of the one before.
+    patience: int | None = None
     batch_size: int = 128
     lr0: float = 1e-3
     decay: float = 1e-3  # lr_k = lr0 / (1 + decay * k), k = mini-batch iteration
@@ -122,6 +128,8 @@ class TrainConfig:
             raise ValueError(f"decay must be >= 0, got {self.decay}")
         if self.n_val < 1:
             raise ValueError(f"n_val must be >= 1, got {self.n_val}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if self.num_threads is not None and self.num_threads < 1:
             raise ValueError(f"num_threads must be >= 1 or None, got {self.num_threads}")
         if not 0.0 <= self.dropout < 1.0:
@@ -305,6 +313,8 @@ def train(
             task = bar.add_task("training", total=(config.epochs - start) * n_batches,
                                 loss="")
             for epoch in range(start, config.epochs):
+                if _patience_spent(config.patience, epoch, best_epoch):
+                    break  # stopped early (also when resuming a run that had stopped)
                 t0 = time.perf_counter()
                 model.train()
                 total, steps = 0.0, 0
@@ -356,6 +366,12 @@ def train(
     model.eval()
     return TrainResult(out, last_path, best_path, history_path, plot, history, best_epoch,
                        float(best_val), model.cpu())
+
+
+def _patience_spent(patience: int | None, epochs_done: int, best_epoch: int) -> bool:
+    """Whether early stopping ends a run after ``epochs_done`` epochs, the best at
+    ``best_epoch`` (``TrainConfig.patience``)."""
+    return patience is not None and epochs_done - best_epoch >= patience
 
 
 #: Longest time between two redraws of ``loss.png`` during training, s.

@@ -53,8 +53,8 @@ TRAINING_DISPERSIONS = (
 
 
 def _quick() -> StudyPreset:
-    train = TrainConfig(epochs=250, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64, layers=2,
-                        dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=2,
+    train = TrainConfig(epochs=250, patience=40, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64,
+                        layers=2, dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=2,
                         inputs="deviation", baseline="measured")
     cur = CurriculumConfig(cases=2000, seed=100, train=train, retrain_epochs=60,
                            max_iterations=5, min_iterations=2, tolerance=0.03,
@@ -76,7 +76,11 @@ def _paper() -> StudyPreset:
 #: quick scales down: data campaigns 5000 -> 2000 cases (1500 train / 300 validation / 200
 #: test; the paper's 4000/1000) and comparison campaigns 5000 -> 2000 cases; network
 #: 2x256 -> 2x64 (~7x cheaper per step); epochs 500 -> 250 for the first training, 60 for
-#: each warm-started retraining and 40 for the noisy retraining; mini-batch 128 -> 32 (more
+#: each warm-started retraining and 40 for the noisy retraining, each stopped early after 40
+#: epochs without a better validation loss (in the one-thread reproduction before it the first
+#: training's best epoch was 120 of 250 and no two improvements were more than 28 epochs apart
+#: in any of its four trainings: patience 40 keeps every best.pt of that run and ends the first
+#: training at epoch 160); mini-batch 128 -> 32 (more
 #: optimiser steps on the smaller split); at most 5 curriculum iterations instead of "until
 #: converged" (the paper needed 13); two torch threads (capped at the CPUs available: 1.51x
 #: faster per epoch than one on an idle 2-core machine, 4.06 -> 2.69 s, but 2.6x slower than
