@@ -87,9 +87,10 @@ class TrainConfig:
     #: torch intra-op CPU threads during training (None: leave torch's setting), capped at the
     #: CPUs available (``effective_threads``). The trained weights depend on it at the last bit
     #: (the reductions are split differently; each count is deterministic). Measured for the
-    #: quick network (2 x 64, batch 32, 1500 cases of ~145 steps) on this 2-core machine: 4.06 s
-    #: per epoch with 1 thread, 2.69 s with 2 when nothing else runs, but 9.7 s with 2 against
-    #: 3.7 s with 1 while another process keeps one core busy (the threads spin-wait).
+    #: quick network (2 x 64, batch 32, 1500 cases of ~145 steps) on this 2-core machine, the
+    #: bare training step: 1.1-1.5x faster with 2 threads than with 1 when nothing else runs
+    #: (run to run), but 9.7 s per epoch with 2 against 3.7 s with 1 while another process
+    #: keeps one core busy (the threads spin-wait).
     num_threads: int | None = None
     #: "uniform": the paper's masked MSE, every valid (step, altitude) alike. "information":
     #: each element weighted by 1 / (v + LOSS_WEIGHT_FLOOR), v the conditional variance of the

@@ -54,7 +54,7 @@ TRAINING_DISPERSIONS = (
 
 def _quick() -> StudyPreset:
     train = TrainConfig(epochs=250, patience=40, batch_size=32, lr0=1e-3, decay=1e-3, hidden=64,
-                        layers=2, dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=2,
+                        layers=2, dropout=0.2, n_train=1500, n_val=300, seed=0, num_threads=1,
                         inputs="deviation", baseline="measured")
     cur = CurriculumConfig(cases=2000, seed=100, train=train, retrain_epochs=60,
                            max_iterations=5, min_iterations=2, tolerance=0.03,
@@ -82,11 +82,12 @@ def _paper() -> StudyPreset:
 #: in any of its four trainings: patience 40 keeps every best.pt of that run and ends the first
 #: training at epoch 160); mini-batch 128 -> 32 (more
 #: optimiser steps on the smaller split); at most 5 curriculum iterations instead of "until
-#: converged" (the paper needed 13); two torch threads (capped at the CPUs available: 1.51x
-#: faster per epoch than one on an idle 2-core machine, 4.06 -> 2.69 s, but 2.6x slower than
-#: one while another process keeps a core busy, because the threads spin-wait; the reproduction
-#: runs its stages one after another, so nothing of its own competes). Physics, guidance,
-#: dispersions, noise and statistics are the paper's.
+#: converged" (the paper needed 13); one torch thread: in the reproduction itself a second
+#: thread did not shorten an epoch (median 3.39 s over 77 epochs with two, 3.34 s over 250 with
+#: one, validation and checkpoints included, on this idle 2-core machine), the bare training
+#: step measured 1.1-1.5x faster in isolated runs, and two threads are 2.6x slower than one
+#: while another process keeps a core busy (they spin-wait). Physics, guidance, dispersions,
+#: noise and statistics are the paper's.
 #: quick also feeds the network the "deviation" input (the measured log density less its
 #: altitude trend, ``rhoguide.learning.model.INPUTS``): on the same 2000-case data and split
 #: after 250 epochs it lowered the mean error at guidance start from 9.25 to 8.71 % at the
