@@ -10,7 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rhoguide.constants import DEG, R_MARS
-from rhoguide.frames import cartesian_to_spherical, great_circle, spherical_to_cartesian, wrap_angle
+from rhoguide.frames import (
+    cartesian_to_spherical,
+    cartesian_velocity,
+    great_circle,
+    spherical_to_cartesian,
+    wrap_angle,
+)
 from rhoguide.mission import Mission
 
 EPS = np.finfo(float).eps
@@ -187,3 +193,13 @@ def test_wrap_angle_range() -> None:
 
 def test_wrap_angle_documented_endpoint() -> None:
     assert wrap_angle(np.pi) == np.pi
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(sph_states, min_size=1, max_size=8))
+def test_velocity_only_conversion_is_the_velocity_part_bit_for_bit(states):
+    """``cartesian_velocity`` (what the sensed-drag split uses) is the velocity half of
+    ``spherical_to_cartesian`` exactly, for one state and for a batch."""
+    sph = np.array(states, dtype=float)
+    assert np.array_equal(cartesian_velocity(sph), spherical_to_cartesian(sph)[:, 3:])
+    assert np.array_equal(cartesian_velocity(sph[0]), spherical_to_cartesian(sph[0])[3:])

@@ -15,7 +15,7 @@ def spherical_to_cartesian(sph: np.ndarray) -> np.ndarray:
     """(..., 6) [r, lon, lat, V, gamma, psi] -> (..., 6) [x, y, z, vx, vy, vz] Mars-fixed."""
     sph = np.asarray(sph, dtype=float)
     out = np.empty(sph.shape)
-    up = _local_axes(sph, out[..., 3:])
+    up = _velocity_and_up(sph, out[..., 3:])
     r = sph[..., 0]
     for k in range(3):
         out[..., k] = r * up[k]
@@ -27,11 +27,11 @@ def cartesian_velocity(sph: np.ndarray) -> np.ndarray:
     (the velocity part of ``spherical_to_cartesian``, without the position)."""
     sph = np.asarray(sph, dtype=float)
     out = np.empty(sph.shape[:-1] + (3,))
-    _local_axes(sph, out)
+    _velocity_and_up(sph, out)
     return out
 
 
-def _local_axes(sph: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, ...]:
+def _velocity_and_up(sph: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, ...]:
     """Write the Mars-fixed velocity of spherical states into ``vel`` (..., 3) and return the
     local up unit vector's three components. Velocity = V sin(gamma) up + V cos(gamma)
     (sin(psi) east + cos(psi) north), with up, east, north the local unit vectors."""
