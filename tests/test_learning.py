@@ -491,6 +491,19 @@ def test_cli_dataset_train_evaluate(cases, tmp_path):
     assert meta["model_config"]["inputs"] == "deviation"
     assert meta["model_config"]["baseline"] == "measured"
     assert meta["training_config"]["loss_weighting"] == "information"
+    # --patience and --threads reach the run: recorded in the checkpoint and the environment
+    r = run(app, ["train", "--dataset", str(dpath), "--epochs", "3", "--n-train", "48",
+                  "--n-val", "16", "--device", "cpu", "--out", str(tmp_path / "run2"),
+                  "--patience", "1", "--threads", "1", "--json"])
+    assert r.exit_code == 0, r.output
+    _, meta = load_checkpoint(tmp_path / "run2" / "last.pt")
+    assert meta["training_config"]["patience"] == 1
+    assert meta["training_config"]["num_threads"] == 1
+    env = json.loads((tmp_path / "run2" / "environment.json").read_text())
+    assert env["torch_threads"] == 1
+    r = run(app, ["train", "--dataset", str(dpath), "--patience", "0", "--out",
+                  str(tmp_path / "run3")])
+    assert r.exit_code == 2 and "patience" in r.output and "Traceback" not in r.output
     r = run(app, ["train", "--dataset", str(dpath), "--inputs", "raw"])
     assert r.exit_code == 2 and "--inputs" in r.output
     r = run(app, ["train", "--dataset", str(dpath), "--baseline", "profile"])

@@ -78,7 +78,7 @@ def train_cmd(
     dataset: Annotated[Path, typer.Option("--dataset", help="data set from `rhoguide dataset`")],
     preset: Annotated[PresetChoice, typer.Option("--preset", help="training preset")] = PresetChoice.quick,  # noqa: E501
     epochs: Annotated[int | None, typer.Option("--epochs", help="override the preset")] = None,
-    patience: Annotated[int | None, typer.Option("--patience", help="stop once this many epochs in a row have not lowered the best validation loss (default: the preset's; none: run every epoch)")] = None,  # noqa: E501
+    patience: Annotated[int | None, typer.Option("--patience", help="stop once this many epochs in a row have not lowered the best validation loss (default: the preset's; the training presets run every epoch)")] = None,  # noqa: E501
     threads: Annotated[int | None, typer.Option("--threads", help="torch CPU threads (capped at the CPUs available; default: the preset's)")] = None,  # noqa: E501
     device: Annotated[DeviceChoice, typer.Option("--device", help="where the LSTM trains")] = DeviceChoice.auto,  # noqa: E501
     out: Annotated[Path, typer.Option("--out", help="output folder")] = Path("runs/lstm"),
