@@ -106,20 +106,11 @@ def _energy(x, rp, vscale2):
 
 
 @njit(cache=True)
-def _heating(x, row, h0, dh, rp, kq):
-    """Sutton-Graves stagnation-point heat rate kq sqrt(rho) V^3 [W/m^2] (kq = k / sqrt(r_n))
-    and dynamic pressure rho V^2 / 2 [Pa] of one state."""
-    rn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
-    v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
-    rho = math.exp(interp_log(row, h0, dh, rn - rp))
-    return kq * math.sqrt(rho) * v2 * math.sqrt(v2), 0.5 * rho * v2
-
-
-@njit(cache=True)
 def _step_samples(x, row, h0, dh, inv2beta, ld, rp, kq):
-    """The sensed aerodynamic load [m/s^2] (drag and lift together), the heat rate and dynamic
-    pressure of ``_heating`` and the height above the reference sphere of one state, from one
-    density lookup."""
+    """Of one state, from one density lookup: the sensed aerodynamic load [m/s^2] (drag and
+    lift together), the Sutton-Graves stagnation-point heat rate kq sqrt(rho) V^3 [W/m^2]
+    (kq = k / sqrt(r_n)), the dynamic pressure rho V^2 / 2 [Pa] and the height above the
+    reference sphere [m]."""
     rn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
     v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
     rho = math.exp(interp_log(row, h0, dh, rn - rp))
@@ -161,7 +152,7 @@ def propagate_kernel(
         for j in range(6):
             xc[j] = x[i, j]
         tc = t
-        q_prev, _q = _heating(xc, row, h0, dh, rp, kq)
+        _load, q_prev, _q, _h = _step_samples(xc, row, h0, dh, inv2beta, ld, rp, kq)
         for _ in range(nsub):
             e0 = _energy(xc, rp, vscale2)
             _rk4(xc, sigma[i], row, h0, dh, inv2beta, ld, mu, rp, omega, dt,
@@ -186,7 +177,8 @@ def propagate_kernel(
                 for j in range(6):
                     xc[j] = xn[j]
                 tc += frac
-                q_new, q_dyn = _heating(xc, row, h0, dh, rp, kq)
+                _load, q_new, q_dyn, _h = _step_samples(xc, row, h0, dh, inv2beta, ld, rp,
+                                                        kq)
                 heat_load[i] += 0.5 * (q_prev + q_new) * frac
                 peak_heat[i] = max(peak_heat[i], q_new)
                 peak_q[i] = max(peak_q[i], q_dyn)
