@@ -115,17 +115,20 @@ def test_generalize_on_two_small_sources(tmp_path):
     from rhoguide.cli import app
 
     args = ["generalize", "--cases", "4", "--out", str(tmp_path), "--json"]
-    for f in ("LAT20N.txt.gz", "LAT60N.txt.gz"):
+    # the second source at twice its file's perturbation scale (gram:PATH,rpscale=K)
+    for f in ("LAT20N.txt.gz", "LAT60N.txt.gz,rpscale=2"):
         args += ["--sources", f"gram:{SHARED / f}"]
     r = CliRunner().invoke(app, args)
     assert r.exit_code == 0, r.output
     result = json.loads(r.output.strip().splitlines()[-1])
-    assert [s["source"] for s in result["sources"]] == ["LAT20N", "LAT60N"]
+    assert [s["source"] for s in result["sources"]] == ["LAT20N", "LAT60N_rp2"]
+    cfg = json.loads((tmp_path / "LAT60N_rp2" / "lstm" / "config.json").read_text())
+    assert cfg["dispersions"].endswith("LAT60N.txt.gz,rpscale=2")
     for s in result["sources"]:
         rows = s["estimators"]
         assert set(rows) == {"lstm", "fading-memory", "oracle"} and s["cases"] == 4
         # the oracle (perfect density) lands every case of these sources within 0.3 km
-        # (measured 0.11 km mean at 200 cases)
+        # (measured 0.11 km mean at 200 cases, 0.10 km at perturbation scale 2)
         assert rows["oracle"]["max_km"] < 0.3
         assert 0 <= rows["lstm"]["guard_case_share"] <= 1
         assert rows["lstm"]["worse_than_filter_by_1km"] >= 0

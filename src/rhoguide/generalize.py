@@ -25,7 +25,7 @@ import numpy as np
 
 from rhoguide._io import write_json_atomic, write_text_atomic
 from rhoguide.campaign.config import CampaignConfig
-from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions
+from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions, source_tag
 from rhoguide.campaign.runner import run_campaign
 from rhoguide.campaign.truth import nominal_truth
 from rhoguide.errors import ConfigError
@@ -59,11 +59,9 @@ def _stats(miss_m: np.ndarray, landed: np.ndarray) -> dict[str, float]:
 
 
 def source_name(source: str) -> str:
-    """A short, file-system-safe tag of a ``gram:PATH`` source."""
-    name = Path(source.removeprefix("gram:")).name
-    for ext in (".txt.gz", ".tar.gz", ".txt", ".tgz", ".tar"):
-        name = name.removesuffix(ext)
-    return name
+    """A short, file-system-safe tag of a ``gram:PATH[,rpscale=K]`` source (``LAT00N``,
+    ``LAT00N_rp2``): :func:`rhoguide.campaign.dispersions.source_tag`."""
+    return source_tag(source)
 
 
 def generalize(

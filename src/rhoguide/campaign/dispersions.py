@@ -35,6 +35,13 @@ Spec strings (what ``--dispersions`` and :attr:`CampaignConfig.dispersions` take
     would fly the same atmosphere twice and overstate its sample size). The drawn dust, wave
     offset and perturbation scale are NaN and the atmosphere seed is -1 (they are properties
     of the file, not of the draw); the noise seed is drawn as for every other spec.
+``gram:PATH,rpscale=K``
+    the same profiles with their random perturbation re-scaled as MarsGRAM's own ``rpscale``
+    scales it: the file's deviation from its mean profile is mapped back to GRAM's unit
+    perturbation z (inverting the split transform with the file's sigma, the file being at
+    perturbation scale 1) and re-applied at scale K in [0, 2] (pressure scaled with density,
+    temperature kept). A stress test at perturbation scales the file was not made with; it
+    needs a file with a mean profile (every MarsGRAM LAT and CPEG file has one).
 
 Every spec draws the same variates in the same order, so the noise seed of case *i* does not
 depend on the spec.
@@ -65,6 +72,8 @@ __all__ = [
     "draw_many",
     "gram_profile_count",
     "parse_dispersions",
+    "rescale_perturbation",
+    "source_tag",
     "truth_source_hash",
     "truth_table",
 ]
@@ -121,6 +130,8 @@ class DispersionSpec:
         if self.kind == "gram":
             if not self.gram_path:
                 raise ConfigError("dispersions gram:PATH needs a path")
+            if math.isfinite(self.rpscale):
+                check_range("dispersions gram rpscale", self.rpscale, *_RPSCALE_LIMITS)
             return
         if self.kind != "uniform":
             raise ConfigError(f"dispersion kind must be 'uniform', 'gram' or 'mix', got "
@@ -196,10 +207,15 @@ class DispersionSpec:
                    "mix:" + "|".join(c.name for c in comps), components=comps)
 
     @classmethod
-    def gram(cls, path: str) -> DispersionSpec:
-        """Case i flies profile i of ``load_marsgram(path)``."""
-        return cls("gram", (math.nan, math.nan), (math.nan, math.nan), math.nan, str(path),
-                   f"gram:{path}")
+    def gram(cls, path: str, rpscale: float | None = None) -> DispersionSpec:
+        """Case i flies profile i of ``load_marsgram(path)``; with ``rpscale`` its random
+        perturbation re-scaled to that perturbation scale (:func:`rescale_perturbation`)."""
+        if rpscale is None:
+            return cls("gram", (math.nan, math.nan), (math.nan, math.nan), math.nan, str(path),
+                       f"gram:{path}")
+        check_range("dispersions gram rpscale", float(rpscale), *_RPSCALE_LIMITS)
+        return cls("gram", (math.nan, math.nan), (math.nan, math.nan), float(rpscale),
+                   str(path), f"gram:{path},rpscale={float(rpscale):g}")
 
 
 def _as_range(value: tuple[float, float] | float) -> tuple[float, float]:
@@ -229,7 +245,15 @@ def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
                               "mix:SPEC1|SPEC2|...")
         return DispersionSpec.mix([parse_dispersions(p) for p in parts])
     if s.startswith("gram:"):
-        return DispersionSpec.gram(s[len("gram:"):])
+        path, sep, value = s[len("gram:"):].rpartition(",rpscale=")
+        if not sep:
+            return DispersionSpec.gram(s[len("gram:"):])
+        try:
+            k = float(value)
+        except ValueError:
+            raise ConfigError(f"dispersions = {s!r}: rpscale value {value!r} is not a number"
+                              ) from None
+        return DispersionSpec.gram(path, rpscale=k)
     if s.startswith("uniform:") or s == "uniform":
         kwargs: dict[str, tuple[float, float] | float] = {}
         body = s[len("uniform:"):] if ":" in s else ""
@@ -333,8 +357,8 @@ def _draw_values(spec: DispersionSpec, case_index: int, profile: int, u_dust: fl
                  u_wave: float, atmosphere_seed: int, noise_seed: int, u_scale: float,
                  u_thermal: float, thermal_seed: int) -> CaseParams:
     if spec.kind == "gram":
-        return CaseParams(int(case_index), math.nan, math.nan, -1, math.nan, int(profile),
-                          noise_seed, math.nan, math.nan, math.nan, -1)
+        return CaseParams(int(case_index), math.nan, math.nan, -1, float(spec.rpscale),
+                          int(profile), noise_seed, math.nan, math.nan, math.nan, -1)
     dust = spec.dust[0] + (spec.dust[1] - spec.dust[0]) * float(u_dust)
     wave = spec.wave_offset[0] + (spec.wave_offset[1] - spec.wave_offset[0]) * float(u_wave)
     lo, hi = np.log(spec.scale[0]), np.log(spec.scale[1])
@@ -356,6 +380,19 @@ def _gram_profiles(path: str):  # noqa: ANN202 - MarsGramProfiles, imported lazi
     from rhoguide.atmosphere import load_marsgram
 
     return load_marsgram(path)
+
+
+def source_tag(source: str) -> str:
+    """A short, file-system-safe tag of a ``gram:PATH[,rpscale=K]`` source: the file or folder
+    name without its extensions, ``_rpK`` appended for a re-scaled perturbation (``LAT00N``,
+    ``LAT00N_rp2``, ``cpeg-montecarlo-rpscale1``)."""
+    from pathlib import Path
+
+    path, sep, k = source.removeprefix("gram:").rpartition(",rpscale=")
+    name = Path(path if sep else k).name
+    for ext in (".txt.gz", ".tar.gz", ".txt", ".tgz", ".tar"):
+        name = name.removesuffix(ext)
+    return f"{name}_rp{k}" if sep else name
 
 
 def gram_profile_count(spec: DispersionSpec) -> int:
@@ -387,6 +424,30 @@ def truth_source_hash(spec: DispersionSpec) -> str:
     return h.hexdigest()
 
 
+def rescale_perturbation(table: AtmosphereTable, rpscale: float, source: str = "profile"
+                         ) -> AtmosphereTable:
+    """``table`` (a real profile, made at perturbation scale 1) with its random perturbation at
+    scale ``rpscale``, as MarsGRAM scales it.
+
+    The file's deviation x = rho/mean - 1 is GRAM's split transform of a unit perturbation z
+    (``atmosphere.mars.split_deviation``); ``table.perturbation`` holds that z (recovered
+    with the file's sigma when the profile was read), and the new deviation is the split
+    transform of the same z at ``rpscale`` (clipped as GRAM clips it). Pressure scales with
+    density and the temperature is kept, so the ideal-gas law and the stagnation-pressure
+    ratio P02 / (rho V^2) of the profile are unchanged.
+    """
+    from rhoguide.atmosphere.mars import split_deviation
+
+    if table.mean_density is None or table.perturbation is None or table.relative_sigma is None:
+        raise ConfigError(f"dispersions gram:...,rpscale=: {source} has no mean profile, so its "
+                          "perturbation cannot be re-scaled")
+    rho = table.mean_density * (1.0 + split_deviation(table.perturbation,
+                                                        table.relative_sigma, rpscale))
+    ratio = rho / table.density
+    return dataclasses.replace(table, density=rho, pressure=table.pressure * ratio,
+                               rpscale=float(rpscale))
+
+
 def truth_table(params: CaseParams, spec: DispersionSpec, latitude: float, longitude: float
                 ) -> AtmosphereTable:
     """The case's truth atmosphere on ``TRUTH_GRID``. ``latitude``/``longitude`` in rad."""
@@ -403,7 +464,11 @@ def truth_table(params: CaseParams, spec: DispersionSpec, latitude: float, longi
                 f"case {params.case_index} needs MarsGRAM profile {params.profile_index}, but "
                 f"{spec.gram_path} holds {len(profiles)} profiles (profiles are not reused)"
             )
-        return profiles[params.profile_index]
+        table = profiles[params.profile_index]
+        if math.isfinite(spec.rpscale):
+            return rescale_perturbation(table, spec.rpscale, f"{spec.gram_path} profile "
+                                        f"{params.profile_index}")
+        return table
     from rhoguide.atmosphere import MarsAtmosphere
 
     table = MarsAtmosphere(

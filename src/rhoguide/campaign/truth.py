@@ -3,6 +3,7 @@ at and the nominal truth of a dispersion spec (what ``--gamma0 auto`` trims agai
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -30,7 +31,9 @@ def truth_site(mission: Any) -> tuple[float, float]:
 
 def nominal_truth(dispersions: str = "paper", mission: Any = None) -> AtmosphereTable:
     """The nominal truth atmosphere of a dispersion spec, realised where the campaigns realise
-    theirs (:func:`truth_site`): the centre of each uniform range with no random perturbation;
+    theirs (:func:`truth_site`): the centre of each uniform range (dust, wave offset, thermal
+    offset; the geometric centre of the log-uniform density factor) with no random
+    perturbation and no random thermal structure;
     for ``gram:PATH`` the mean profile (DENSAV/Denkgm3) of profile 0. What ``--gamma0 auto``
     trims against."""
     from rhoguide.atmosphere import MarsAtmosphere, load_marsgram
@@ -45,7 +48,15 @@ def nominal_truth(dispersions: str = "paper", mission: Any = None) -> Atmosphere
         mean = t.mean_density if t.mean_density is not None else t.density
         return Table(t.grid, np.asarray(mean), t.pressure, t.temperature, t.sound_speed)
     lat, lon = truth_site(mission if mission is not None else Mission())
-    return MarsAtmosphere(
+    table = MarsAtmosphere(
         dust=float(np.mean(spec.dust)), wave_offset=float(np.mean(spec.wave_offset)),
         seed=1, rpscale=0.0, latitude=lat, longitude=lon,
+        thermal_offset=float(np.mean(spec.thermal)),
     ).table()
+    # the density factor is drawn log-uniform: its centre is the geometric mean of the range
+    f = float(np.sqrt(spec.scale[0] * spec.scale[1]))
+    if f == 1.0:
+        return table
+    return dataclasses.replace(
+        table, density=table.density * f, pressure=table.pressure * f,
+        mean_density=None if table.mean_density is None else table.mean_density * f)

@@ -232,7 +232,7 @@ def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
     own mean), fit its density bands on all of them (``rhoguide.learning.uncertainty``) and
     write ``out/model.pt`` and ``out/bands.json`` (in-sample coverage, and with two or more
     real sources their leave-one-source-out coverage)."""
-    from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions
+    from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions, source_tag
     from rhoguide.learning.dataset import build_dataset
     from rhoguide.learning.model import load_checkpoint
     from rhoguide.learning.uncertainty import (
@@ -249,7 +249,7 @@ def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
         spec = src if src.startswith("gram:") else f"gram:{src}"
         n = min(preset.density_test_cases, gram_profile_count(parse_dispersions(spec)))
         g0 = float(trim_gamma0(nominal_truth(spec)).gamma0)
-        plan.append((Path(spec[5:]).name.split(".")[0], spec, 2, (n, g0)))
+        plan.append((source_tag(spec), spec, 2, (n, g0)))
     net, meta = load_checkpoint(model_path)
     samples = {}
     for name, disp, seed, extra in plan:
