@@ -162,3 +162,27 @@ def test_generalize_flies_the_lateral_channel_it_is_given(tmp_path):
     r = CliRunner().invoke(app, ["generalize", "--lateral", "sideways", "--sources",
                                  f"gram:{SHARED / 'LAT20N.txt.gz'}", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "Traceback" not in r.output
+
+
+def test_generalize_takes_a_built_in_stress_source(tmp_path):
+    """A built-in spec is a source too (a stress set outside the training distribution): it
+    needs --cases, is trimmed on its own nominal truth (colder: a shallower or steeper entry
+    than the paper's), and gets a file-system-safe tag."""
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+    from rhoguide.generalize import generalize
+
+    src = "uniform:thermal=-0.4..-0.35,thermal_sd=0.08"
+    result = generalize([src], tmp_path, cases=2)
+    s = result["sources"][0]
+    assert s["source"] == "uniform_dust=0.1..3_wave=1.5..2.5_rpscale=2_thermal=-0.4..-0.35_" \
+        "thermal_sd=0.08" and s["cases"] == 2
+    cfg = json.loads((tmp_path / s["source"] / "oracle" / "config.json").read_text())
+    g_paper = float(trim_gamma0(nominal_truth("paper")).gamma0)
+    g_cold = float(trim_gamma0(nominal_truth(src)).gamma0)
+    assert cfg["gamma0"] == pytest.approx(g_cold) and abs(g_cold - g_paper) > 1e-4
+    for rows in s["estimators"].values():
+        assert np.isfinite(rows["mean_km"])
+    r = CliRunner().invoke(app, ["generalize", "--sources", src, "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "give --cases" in r.output and "Traceback" not in r.output

@@ -1,11 +1,16 @@
 """The generalisation protocol: a density estimator on real atmospheres that it never saw.
 
-For each real MarsGRAM source (``gram:PATH``: a LAT file, a CPEG directory or tarball) the model
-under test, the fading-memory filter and the oracle fly the same cases (profile i is case i,
-``--gamma0 auto`` trimmed on the source's own mean profile), and the report gives per source:
+For each real MarsGRAM source (``gram:PATH``: a LAT file, a CPEG directory or tarball, and
+``gram:PATH,rpscale=K`` for its profiles at another perturbation scale) the model under test,
+the fading-memory filter and the oracle fly the same cases (profile i is case i, ``--gamma0
+auto`` trimmed on the source's own mean profile), and the report gives per source:
 mean, p99 and max miss, the share within 2 km, the number of cases where the model is worse
 than the filter by more than 1 km (paired by case), and, for a guarded model, the share of
 cases whose guard switched to the filter and the share of checked steps flown on it.
+
+A source may also be any other dispersion spec (``uniform:...``, ``mix:...``): a stress set of
+the built-in model outside the training distribution, for example
+``uniform:thermal=-0.45..-0.35``; it needs ``cases``, and is trimmed on its own nominal truth.
 
 Leave-one-source-out is the standard evaluation: a model is scored only on the sources that its
 training did not use. The shipped model was trained on the built-in atmosphere only, so every
@@ -34,6 +39,8 @@ from rhoguide.errors import ConfigError
 REFERENCES: tuple[str, ...] = ("fading-memory", "oracle")
 #: A case counts against the model when it misses by this much more than the filter [m].
 WORSE_MARGIN_M = 1000.0
+#: Spec names that are sources without a ``kind:`` prefix (anything else is a path).
+_BUILT_IN = ("paper", "clear", "nominal")
 
 
 @dataclass(frozen=True)
@@ -82,9 +89,11 @@ def generalize(
     each source and write ``OUT/generalize.json`` and ``OUT/generalize.md``.
 
     Args:
-        sources: ``gram:PATH`` specs of real atmospheres the model did not train on.
+        sources: ``gram:PATH[,rpscale=K]`` specs of real atmospheres the model did not train
+            on (a bare path is read as ``gram:PATH``), or built-in dispersion specs.
         out: directory; each source's campaigns go to ``OUT/<source>/<estimator>``.
-        cases: cases per source (default: every profile of the source).
+        cases: cases per source (default: every profile of a gram source; required for a
+            built-in one).
         seed: campaign seed (the noise stream; profiles are taken in order).
         resume: reuse finished campaigns in ``out`` (they are checked against the config).
         lateral: the guidance lateral channel of every flight (``GuidanceConfig.lateral``):
@@ -104,11 +113,15 @@ def generalize(
         options["path"] = str(model)
     reports = []
     for src in sources:
-        spec = parse_dispersions(src if src.startswith("gram:") else f"gram:{src}")
-        if spec.kind != "gram":
-            raise ConfigError(f"--sources: {src!r} is not a gram:PATH source")
-        available = gram_profile_count(spec)
-        n = available if cases is None else min(int(cases), available)
+        spec = parse_dispersions(src if ":" in src or src in _BUILT_IN else f"gram:{src}")
+        if spec.kind == "gram":
+            available = gram_profile_count(spec)
+            n = available if cases is None else min(int(cases), available)
+        elif cases is None:
+            raise ConfigError(f"--sources {src}: a built-in source has no fixed number of "
+                              "profiles; give --cases")
+        else:
+            n = int(cases)
         from rhoguide.trim import trim_gamma0
 
         gamma0 = float(trim_gamma0(nominal_truth(spec.name)).gamma0)

@@ -383,11 +383,16 @@ def _gram_profiles(path: str):  # noqa: ANN202 - MarsGramProfiles, imported lazi
 
 
 def source_tag(source: str) -> str:
-    """A short, file-system-safe tag of a ``gram:PATH[,rpscale=K]`` source: the file or folder
-    name without its extensions, ``_rpK`` appended for a re-scaled perturbation (``LAT00N``,
-    ``LAT00N_rp2``, ``cpeg-montecarlo-rpscale1``)."""
+    """A short, file-system-safe tag of a dispersion source. For ``gram:PATH[,rpscale=K]`` the
+    file or folder name without its extensions, ``_rpK`` appended for a re-scaled perturbation
+    (``LAT00N``, ``LAT00N_rp2``, ``cpeg-montecarlo-rpscale1``); for any other spec its name
+    with every character outside ``A-Za-z0-9._=-`` replaced by ``_``
+    (``uniform_dust=0.1..3,wave=...`` -> ``uniform_dust=0.1..3_wave=...``)."""
+    import re
     from pathlib import Path
 
+    if not source.startswith("gram:"):
+        return re.sub(r"[^A-Za-z0-9._=-]", "_", parse_dispersions(source).name)
     path, sep, k = source.removeprefix("gram:").rpartition(",rpscale=")
     name = Path(path if sep else k).name
     for ext in (".txt.gz", ".tar.gz", ".txt", ".tgz", ".tar"):
