@@ -13,7 +13,7 @@ from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
 from rhoguide.campaign.truth import nominal_truth, truth_site
 from rhoguide.errors import ConfigError
 from rhoguide.estimators import make_estimator
-from rhoguide.estimators.guard import GuardConfig, GuardedEstimator
+from rhoguide.estimators.guard import DensityGuard, GuardConfig, GuardedEstimator
 from rhoguide.guidance.fnpeg import GuidanceConfig
 from rhoguide.mission import Mission
 from rhoguide.simulation import simulate
@@ -86,6 +86,43 @@ def test_guard_is_silent_in_distribution():
     assert abs(guarded.mean() - raw.mean()) < 0.05e3
 
 
+def test_bias_correction_shifts_the_primary_by_the_gain_beyond_the_deadzone():
+    from rhoguide.estimators.base import OnboardDensity
+
+    g = DensityGuard(GuardConfig(bias_gain=0.5, bias_deadzone=0.1))
+    g.reset(3, None)
+    g.bias[:] = [0.3, -0.05, -0.4]  # ln, + = the primary forecast too dense
+    log_rho = np.zeros((3, 5))
+    ones = np.ones(3)
+    od = g.select(OnboardDensity(log_rho, ones, ones), OnboardDensity(log_rho, ones, ones))
+    np.testing.assert_allclose(od.log_density[:, 0], [-0.1, 0.0, 0.15], atol=1e-15)
+    off = DensityGuard(GuardConfig())  # bias_gain 0 (the default): the primary as it is
+    off.reset(3, None)
+    off.bias[:] = 0.3
+    assert off.select(OnboardDensity(log_rho, ones, ones),
+                      OnboardDensity(log_rho, ones, ones)).log_density is log_rho
+
+
+def test_bias_correction_on_a_thinner_whole_column():
+    """A column 0.8x the built-in model at every altitude (a lower surface pressure): the
+    network forecasts the deviation it measures to shrink toward the ground, as it does in
+    every training column, so it forecasts too dense; the bias state sees it and, when
+    enabled, takes most of the overshoot out."""
+    mission, tabs = _draws(8, 0.8)
+    v, g = Vehicle(), GuidanceConfig()
+    plain = make_estimator("lstm")
+    miss_plain = simulate(mission, v, g, tabs, plain).miss
+    fixed = make_estimator("lstm", guard={"bias_gain": 0.5})
+    miss_fixed = simulate(mission, v, g, tabs, fixed).miss
+    # the bias is recorded whether or not it is applied: on these draws its largest size is
+    # 0.14-0.27 in every case, against a median of 0.12 on the paper's dispersions
+    assert (plain.diagnostics()["guard_max_bias"] > 0.1).all()
+    # measured on these 8 draws: 1.91 km uncorrected, 0.48 km corrected, 1.64 km for the
+    # filter (60 cases: 1.91 -> 0.70 km, docs/robustness.md s.7); the bound leaves room for
+    # a different BLAS in the last bits of the network
+    assert miss_fixed.mean() < 0.5 * miss_plain.mean()
+
+
 def test_guarded_estimator_wraps_any_estimator():
     # the exponential model is 2-20x off the built-in atmosphere: guarded, it flies the filter
     mission, tabs = _draws(3, 1.0)
@@ -100,7 +137,9 @@ def test_guarded_estimator_wraps_any_estimator():
 
 
 @pytest.mark.parametrize("field,value", [("consistency", 0.0), ("forecast", 9.0), ("lag", 0),
-                                         ("recover", 0), ("skill_weight", 2.0)])
+                                         ("recover", 0), ("skill_weight", 2.0),
+                                         ("bias_gain", 3.0), ("bias_weight", 0.0),
+                                         ("bias_deadzone", -0.1)])
 def test_bad_guard_settings_name_the_field(field, value):
     with pytest.raises(ConfigError, match=f"guard.{field}"):
         GuardConfig(**{field: value})

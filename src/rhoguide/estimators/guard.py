@@ -12,6 +12,13 @@ model involved). :class:`DensityGuard` compares a primary estimator with it twic
   steps ago for the altitude reached now, i.e. its skill below the vehicle, which is what
   guidance uses.
 
+A persistent *signed* forecast residual is tracked as well (``bias``): an atmosphere whose
+deviation from the training columns persists toward the ground, as a whole-column density
+factor (another surface pressure) does, makes the network forecast too dense or too thin by
+the same sign step after step while every residual stays inside its tolerance. With
+``GuardConfig.bias_gain`` > 0 the primary's profile is shifted by that bias (opt-in: on the
+training distribution it costs tail accuracy, ``docs/robustness.md`` s.7).
+
 A third check compares forecast skill: the exponentially weighted mean |r_f| of the primary and
 of the fallback at leads of ``lag`` and ``2 lag`` steps; the primary yields where the fallback
 is better by more than ``skill_margin`` at both leads.
@@ -56,6 +63,13 @@ class GuardConfig:
             than this (natural log), [0, 5].
         activation_load: sensed load from which the residuals are evaluated [m/s^2]
             (below it drag is too small to measure density well), [0, 100].
+        bias_gain: opt-in bias correction, [0, 2]: the primary's profile is shifted by
+            ``-bias_gain * sign(b) * max(|b| - bias_deadzone, 0)``, where b is the
+            exponentially weighted mean of its *signed* forecast residual at lead ``lag``
+            (ln; + = it forecast the air too dense). 0 (the default) leaves the primary as
+            it is; b is tracked and reported (``guard_max_bias``) either way.
+        bias_weight: weight of each new signed residual in b, [0.001, 1].
+        bias_deadzone: |b| below which nothing is corrected (ln), [0, 5].
     """
 
     consistency: float = 0.35
@@ -65,8 +79,14 @@ class GuardConfig:
     skill_weight: float = 0.2
     skill_margin: float = 0.1
     activation_load: float = ACTIVATION_LOAD
+    bias_gain: float = 0.0
+    bias_weight: float = 0.2
+    bias_deadzone: float = 0.0
 
     def __post_init__(self) -> None:
+        check_range("guard.bias_gain", self.bias_gain, 0.0, 2.0)
+        check_range("guard.bias_weight", self.bias_weight, 1e-3, 1.0)
+        check_range("guard.bias_deadzone", self.bias_deadzone, 0.0, 5.0)
         check_range("guard.consistency", self.consistency, 0.01, 5.0)
         check_range("guard.forecast", self.forecast, 0.01, 5.0)
         check_range("guard.lag", self.lag, 1, 60, "steps")
@@ -121,6 +141,9 @@ class DensityGuard:
         # forecast skill: EWMA of |forecast residual| of (primary, fallback) x (lag, 2 lag)
         self.skill = np.zeros((2, 2, n))
         self.scored = np.zeros(n, dtype=np.int64)
+        # EWMA of the primary's signed forecast residual at lead ``lag`` (ln, + = too dense)
+        self.bias = np.zeros(n)
+        self.max_bias = np.zeros(n)
         # ring buffer of the last 2 lag effective profiles (primary, fallback) on a 2 km grid
         self._ring = np.zeros((2 * self.config.lag, 2, n, _SNAP_ALT.size), dtype=np.float32)
         self._age = np.zeros(n, dtype=np.int64)  # steps recorded per case
@@ -155,13 +178,16 @@ class DensityGuard:
         # r_f[k, j]: forecast residual of estimator j (primary, fallback) at lead (k + 1) lag
         r_f = np.zeros((2, 2, on.size))
         due = np.stack([age >= c.lag, age >= size])
+        signed = np.zeros(on.size)
         for k in range(2):
             if due[k].any():
                 slot = (age[due[k]] - (k + 1) * c.lag) % size
                 old = self._ring[slot, :, on[due[k]]]  # (k_due, 2, alt)
                 for j in range(2):
-                    r_f[k, j, due[k]] = np.abs(
-                        _interp_rows(_SNAP_ALT, old[:, j], h[due[k]]) - ln_meas[due[k]])
+                    res = _interp_rows(_SNAP_ALT, old[:, j], h[due[k]]) - ln_meas[due[k]]
+                    if k == 0 and j == 0:
+                        signed[due[k]] = res
+                    r_f[k, j, due[k]] = np.abs(res)
         self._ring[age % size, :, on] = snap
         self._age[on] += 1
         finite = np.isfinite(r_c) & np.isfinite(r_f).all(axis=(0, 1))
@@ -169,6 +195,9 @@ class DensityGuard:
         r_f = np.where(finite, r_f, 0.0)
         scored = finite & due[1]
         a = c.skill_weight
+        b_on = finite & due[0] & np.isfinite(signed)
+        self.bias[on[b_on]] += c.bias_weight * (signed[b_on] - self.bias[on[b_on]])
+        self.max_bias[on] = np.maximum(self.max_bias[on], np.abs(self.bias[on]))
         sel = on[scored]
         self.skill[:, :, sel] += a * (r_f[:, :, scored] - self.skill[:, :, sel])
         self.scored[sel] += 1
@@ -193,6 +222,12 @@ class DensityGuard:
 
     def select(self, primary: OnboardDensity, fallback: OnboardDensity) -> OnboardDensity:
         """The primary's density for the cases that pass, the fallback's for the others."""
+        g = self.config.bias_gain
+        if g > 0.0 and self.bias.size == primary.log_density.shape[0]:
+            d = self.config.bias_deadzone
+            shift = g * np.sign(self.bias) * np.maximum(np.abs(self.bias) - d, 0.0)
+            primary = OnboardDensity(primary.log_density - shift[:, None],
+                                     primary.lift_scale, primary.drag_scale, grid=primary.grid)
         if not self.fallback.any():
             return primary
         f = self.fallback
@@ -212,6 +247,7 @@ class DensityGuard:
             "guard_checked_steps": self.checked_steps.copy(),
             "guard_max_consistency": self.max_consistency.copy(),
             "guard_max_forecast": self.max_forecast.copy(),
+            "guard_max_bias": self.max_bias.copy(),
         }
 
 
