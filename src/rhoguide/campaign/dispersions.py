@@ -34,7 +34,8 @@ Spec strings (what ``--dispersions`` and :attr:`CampaignConfig.dispersions` take
     **not** wrapped: a campaign with more cases than profiles is refused (a wrapped campaign
     would fly the same atmosphere twice and overstate its sample size). The drawn dust, wave
     offset and perturbation scale are NaN and the atmosphere seed is -1 (they are properties
-    of the file, not of the draw); the noise seed is drawn as for every other spec.
+    of the file, not of the draw; the perturbation scale is K for ``gram:PATH,rpscale=K``);
+    the noise seed is drawn as for every other spec.
 ``gram:PATH,rpscale=K``
     the same profiles with their random perturbation re-scaled as MarsGRAM's own ``rpscale``
     scales it: the file's deviation from its mean profile is mapped back to GRAM's unit
@@ -296,7 +297,7 @@ class CaseParams:
         dust: dust optical depth [-].
         wave_offset: mean wave offset (GRAM ``WaveA0``) [-].
         atmosphere_seed: seed of the truth atmosphere's random perturbation (-1: none).
-        rpscale: density perturbation scale [-].
+        rpscale: density perturbation scale [-] (NaN for gram, K for gram:PATH,rpscale=K).
         profile_index: MarsGRAM profile flown (``gram:PATH``), else -1.
         noise_seed: seed of the case's measurement noise stream.
         density_scale: factor on the profile's density and pressure [-] (NaN for gram).
