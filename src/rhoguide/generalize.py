@@ -30,7 +30,12 @@ import numpy as np
 
 from rhoguide._io import write_json_atomic, write_text_atomic
 from rhoguide.campaign.config import CampaignConfig
-from rhoguide.campaign.dispersions import gram_profile_count, parse_dispersions, source_tag
+from rhoguide.campaign.dispersions import (
+    NAMED_SPECS,
+    gram_profile_count,
+    parse_dispersions,
+    source_tag,
+)
 from rhoguide.campaign.runner import run_campaign
 from rhoguide.campaign.truth import nominal_truth
 from rhoguide.errors import ConfigError
@@ -39,8 +44,6 @@ from rhoguide.errors import ConfigError
 REFERENCES: tuple[str, ...] = ("fading-memory", "oracle")
 #: A case counts against the model when it misses by this much more than the filter [m].
 WORSE_MARGIN_M = 1000.0
-#: Spec names that are sources without a ``kind:`` prefix (anything else is a path).
-_BUILT_IN = ("paper", "clear", "nominal")
 
 
 @dataclass(frozen=True)
@@ -113,7 +116,8 @@ def generalize(
         options["path"] = str(model)
     reports = []
     for src in sources:
-        spec = parse_dispersions(src if ":" in src or src in _BUILT_IN else f"gram:{src}")
+        # a bare path is a gram source; a spec name or kind:... is parsed as it is
+        spec = parse_dispersions(src if ":" in src or src in NAMED_SPECS else f"gram:{src}")
         if spec.kind == "gram":
             available = gram_profile_count(spec)
             n = available if cases is None else min(int(cases), available)

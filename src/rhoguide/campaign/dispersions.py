@@ -66,6 +66,7 @@ if TYPE_CHECKING:
     from rhoguide.atmosphere import AtmosphereTable
 
 __all__ = [
+    "NAMED_SPECS",
     "SEED_RANGE",
     "CaseParams",
     "DispersionSpec",
@@ -74,11 +75,14 @@ __all__ = [
     "gram_profile_count",
     "parse_dispersions",
     "rescale_perturbation",
+    "scale_column",
     "source_tag",
     "truth_source_hash",
     "truth_table",
 ]
 
+#: Spec strings that are names, not ``kind:...`` (``nominal`` is ``clear``'s former name).
+NAMED_SPECS: tuple[str, ...] = ("paper", "clear", "nominal")
 #: GRAM-like random seed range (paper Table 5: U(1, 9e8)), inclusive.
 SEED_RANGE: tuple[int, int] = (1, 900_000_000)
 _DUST_LIMITS = (0.1, 3.0)
@@ -237,7 +241,7 @@ def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
     s = str(text).strip()
     if s == "paper":
         return DispersionSpec.paper()
-    if s in ("clear", "nominal"):
+    if s in NAMED_SPECS:
         return DispersionSpec.clear(s)
     if s.startswith("mix:"):
         parts = [p.strip() for p in s[len("mix:"):].split("|")]
@@ -491,7 +495,12 @@ def truth_table(params: CaseParams, spec: DispersionSpec, latitude: float, longi
     f = params.density_scale
     if f == 1.0 or not math.isfinite(f):
         return table
-    # density and pressure together (temperature and so P02/(rho V^2) unchanged)
+    return scale_column(table, f)
+
+
+def scale_column(table: AtmosphereTable, factor: float) -> AtmosphereTable:
+    """``table`` with density, pressure and mean density times ``factor`` at every altitude
+    (the ``scale=`` knob); the temperature, and so P02 / (rho V^2), is unchanged."""
     return dataclasses.replace(
-        table, density=table.density * f, pressure=table.pressure * f,
-        mean_density=None if table.mean_density is None else table.mean_density * f)
+        table, density=table.density * factor, pressure=table.pressure * factor,
+        mean_density=None if table.mean_density is None else table.mean_density * factor)

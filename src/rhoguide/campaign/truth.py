@@ -3,12 +3,11 @@ at and the nominal truth of a dispersion spec (what ``--gamma0 auto`` trims agai
 
 from __future__ import annotations
 
-import dataclasses
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rhoguide.campaign.dispersions import parse_dispersions
+from rhoguide.campaign.dispersions import parse_dispersions, scale_column
 
 if TYPE_CHECKING:
     from rhoguide.atmosphere.base import AtmosphereTable
@@ -55,8 +54,4 @@ def nominal_truth(dispersions: str = "paper", mission: Any = None) -> Atmosphere
     ).table()
     # the density factor is drawn log-uniform: its centre is the geometric mean of the range
     f = float(np.sqrt(spec.scale[0] * spec.scale[1]))
-    if f == 1.0:
-        return table
-    return dataclasses.replace(
-        table, density=table.density * f, pressure=table.pressure * f,
-        mean_density=None if table.mean_density is None else table.mean_density * f)
+    return table if f == 1.0 else scale_column(table, f)

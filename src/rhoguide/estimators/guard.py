@@ -195,7 +195,7 @@ class DensityGuard:
         r_f = np.where(finite, r_f, 0.0)
         scored = finite & due[1]
         a = c.skill_weight
-        b_on = finite & due[0] & np.isfinite(signed)
+        b_on = finite & due[0]  # finite: every residual, so the signed one too
         self.bias[on[b_on]] += c.bias_weight * (signed[b_on] - self.bias[on[b_on]])
         self.max_bias[on] = np.maximum(self.max_bias[on], np.abs(self.bias[on]))
         sel = on[scored]
