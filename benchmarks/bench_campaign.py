@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_campaign.py [--cases 100 1000 5000] [--workers 1 2]
         [--estimators exponential fading-memory oracle ideal lstm] [--batch 200]
-        [--campaign-estimators ...] [--reference-cases 3]
+        [--campaign-estimators ...] [--chunk-sizes auto 50] [--reference-cases 3]
         [--before /tmp/wt_before] [--json PATH]
 
 Prints, all in one run (so that the ratios are meaningful on a shared machine):
@@ -15,7 +15,8 @@ Prints, all in one run (so that the ratios are meaningful on a shared machine):
 - whole campaigns (draws, truth realisation, simulation, sharded storage) of every estimator,
   cases x workers (1 worker: ``serial``; more: ``local``), with the wall time, the time to
   the first finished chunk (start-up), cases per second and the throughput ratio to the
-  reference;
+  reference; with ``--chunk-sizes auto 50`` each campaign at each chunk size (``auto``:
+  ``campaign.config.auto_chunk_size``), side by side;
 - the load average before and after (other work on the machine).
 """
 
@@ -35,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from reference import fly_reference  # noqa: E402
 
-from rhoguide.campaign.config import CampaignConfig  # noqa: E402
+from rhoguide.campaign.config import CampaignConfig, auto_chunk_size  # noqa: E402
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table  # noqa: E402
 from rhoguide.campaign.runner import run_campaign  # noqa: E402
 from rhoguide.campaign.storage import finished_chunks  # noqa: E402
@@ -78,10 +79,11 @@ def _before_costs(before: Path, estimators: list[str], n: int) -> dict[str, dict
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def timed_campaign(est: str, n: int, workers: int) -> tuple[float, float]:
+def timed_campaign(est: str, n: int, workers: int,
+                   chunk_size: int | None = None) -> tuple[float, float]:
     """Wall time of a campaign and the time until its first shard was on disk [s]."""
     with tempfile.TemporaryDirectory() as d:
-        cfg = CampaignConfig(estimator=est, cases=n, seed=1)
+        cfg = CampaignConfig(estimator=est, cases=n, seed=1, chunk_size=chunk_size)
         first: list[float] = []
         stop = threading.Event()
         t0 = time.perf_counter()
@@ -110,6 +112,8 @@ def main() -> None:
     ap.add_argument("--estimators", nargs="+", default=list(ESTIMATORS))
     ap.add_argument("--campaign-estimators", nargs="+", default=None,
                     help="estimators of the campaign table (default: --estimators)")
+    ap.add_argument("--chunk-sizes", nargs="+", default=["auto"],
+                    help="chunk sizes of the campaigns: integers or 'auto'")
     ap.add_argument("--batch", type=int, default=200, help="cases of the in-process batch")
     ap.add_argument("--reference-cases", type=int, default=3)
     ap.add_argument("--before", type=Path, default=None,
@@ -150,20 +154,24 @@ def main() -> None:
 
     if not a.skip_campaigns:
         print("\ncampaigns: wall s (first chunk s) and throughput over the reference")
-        print("| estimator | cases | " + " | ".join(f"{w} worker(s)" for w in a.workers)
+        print("| estimator | cases | chunk | " + " | ".join(f"{w} worker(s)" for w in a.workers)
               + " | speed-up |")
-        print("|---|---|" + "---|" * len(a.workers) + "---|")
+        print("|---|---|---|" + "---|" * len(a.workers) + "---|")
         for est in a.campaign_estimators or a.estimators:
             for n in a.cases:
-                walls = []
-                cells = []
-                for w in a.workers:
-                    wall, first = timed_campaign(est, n, w)
-                    walls.append(wall)
-                    out[f"campaign_{est}_{n}_w{w}"] = {"wall": wall, "first_chunk": first}
-                    cells.append(f"{wall:.1f} ({first:.2f}) x{n / wall * ref:.0f}")
-                print(f"| {est} | {n} | " + " | ".join(cells)
-                      + f" | {walls[0] / walls[-1]:.2f} |", flush=True)
+                for cs in a.chunk_sizes:
+                    size = None if cs == "auto" else int(cs)
+                    label = f"auto ({auto_chunk_size(n)})" if size is None else str(size)
+                    walls = []
+                    cells = []
+                    for w in a.workers:
+                        wall, first = timed_campaign(est, n, w, size)
+                        walls.append(wall)
+                        out[f"campaign_{est}_{n}_w{w}_c{cs}"] = {"wall": wall,
+                                                                 "first_chunk": first}
+                        cells.append(f"{wall:.1f} ({first:.2f}) x{n / wall * ref:.0f}")
+                    print(f"| {est} | {n} | {label} | " + " | ".join(cells)
+                          + f" | {walls[0] / walls[-1]:.2f} |", flush=True)
     out["load_after"] = os.getloadavg()
     print(f"\nload average {out['load_after'][0]:.2f} {out['load_after'][1]:.2f} "
           f"{out['load_after'][2]:.2f}")

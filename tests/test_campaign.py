@@ -412,6 +412,61 @@ def test_real_results_do_not_depend_on_chunk_size(tmp_path):
     xr.testing.assert_identical(a.drop_attrs(), b.drop_attrs())
 
 
+def test_lstm_results_do_not_depend_on_chunk_size(tmp_path):
+    """The network's batched float32 products, the measured baseline and the guard are
+    row-wise: chunks of 2 and of 6 cases fly the same. Not bit for bit: BLAS takes another
+    float32 kernel for a product this small, whose last bits differ (chunks of 32 cases and
+    more agreed bit for bit in every case measured, 50 against 250 included). Tolerance:
+    that rounding (1e-7 of eta) carried through the closed loop moved the miss by at most
+    0.17 mm in 48 noisy cases; 1 mm and a relative 1e-5 on every variable leave room and
+    still catch any row that reads another row (a miss changes by metres)."""
+    kw = {"estimator": "lstm", "cases": 6, "seed": 5, "noise": True}
+    a = run_campaign(CampaignConfig(chunk_size=2, **kw), tmp_path / "a", backend="serial",
+                     progress=False).dataset
+    b = run_campaign(CampaignConfig(chunk_size=6, **kw), tmp_path / "b", backend="serial",
+                     progress=False).dataset
+    xr.testing.assert_allclose(a.drop_attrs(), b.drop_attrs(), rtol=1e-5, atol=1e-3)
+    np.testing.assert_array_equal(a["reversals"].values, b["reversals"].values)
+
+
+def test_auto_chunk_size():
+    from rhoguide.campaign.config import auto_chunk_size, without_legacy_chunk
+
+    # 50 (the earlier fixed default) up to 400 cases, then 8 chunks, at most 250 cases each
+    assert [auto_chunk_size(n) for n in (1, 49, 50, 400, 401, 1000, 2000, 5000, 10**6)] == [
+        50, 50, 50, 50, 51, 125, 250, 250, 250]
+    cfg = CampaignConfig(estimator="oracle", cases=1000)
+    assert cfg.chunk_size == 125 and cfg.chunk_auto and cfg.n_chunks == 8
+    given = CampaignConfig(estimator="oracle", cases=1000, chunk_size=125)
+    assert not given.chunk_auto and given == cfg  # the flag is not part of the config
+    assert CampaignConfig.from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
+    assert cfg.to_dict()["chunk_size"] == 125  # stored resolved, for --resume
+    with pytest.raises(ConfigError, match="cases"):  # a bad case count names that field
+        CampaignConfig(estimator="oracle", cases=0)
+    # study configs stored with the earlier fixed 50 compare equal to the automatic one
+    old = {"cases": 2000, "chunk_size": 50, "curriculum": {"chunk_size": 50, "seed": 1}}
+    assert without_legacy_chunk(old) == {"cases": 2000, "curriculum": {"seed": 1}}
+    assert without_legacy_chunk({"chunk_size": 20}) == {"chunk_size": 20}
+
+
+def test_resume_takes_the_stored_chunk_size(tmp_path):
+    """A campaign stored with another chunk size (the fixed 50 of earlier versions, or one
+    given) resumes under the automatic default with its own chunks: no chunk runs twice."""
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(_config(tmp_path, cases=23, chunk_size=5), out, backend="serial",
+                     progress=False, chunk_fn=_interrupt_at_chunk_two)
+    assert finished_chunks(out) == {0, 1}
+    auto = CampaignConfig(estimator="fake", cases=23, seed=11,
+                          estimator_options={"marker_dir": str(tmp_path / "calls")})
+    assert auto.chunk_size == 50
+    res = run_campaign(auto, out, backend="serial", progress=False, resume=True,
+                       chunk_fn=fake_chunk)
+    assert _calls(tmp_path) == [0, 1, 2, 3, 4]  # chunks 0 and 1 were not flown again
+    assert json.loads(res.config_path.read_text())["chunk_size"] == 5
+    np.testing.assert_array_equal(res.dataset["case_index"].values, np.arange(23))
+
+
 def test_cli_end_to_end(tmp_path):
     from typer.testing import CliRunner
 

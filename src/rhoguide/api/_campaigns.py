@@ -141,7 +141,7 @@ def campaign(
     *,
     gamma0_deg: float | str | None = None,
     lateral: str | None = None,
-    chunk_size: int = 50,
+    chunk_size: int | None = None,
     save_dataset: bool = False,
     resume: bool = False,
     progress: bool = False,
@@ -175,7 +175,9 @@ def campaign(
             atmosphere) or None (the mission's).
         lateral: guidance lateral channel (``deadband`` | ``predictive``); None: the
             guidance's (the config's, else ``deadband``).
-        chunk_size, save_dataset, resume, progress: see ``rhoguide campaign --help``.
+        chunk_size: cases per chunk and shard; None: ``auto_chunk_size(cases)`` (50 up to
+            400 cases, then ceil(cases / 8) up to 250). The results do not depend on it.
+        save_dataset, resume, progress: see ``rhoguide campaign --help``.
         deploy_box: an end-condition box counted in the summary (``"mach=1.1..2.2,
             q_pa=250..850"`` or a ``DeployBox``); it does not change the results.
         mission, vehicle, guidance: defaults: the paper's.
@@ -216,6 +218,8 @@ def campaign(
     name = estimator_name(estimator, model)
     for key, value, low in (("cases", cases, 1), ("chunk_size", chunk_size, 1),
                             ("seed", seed, 0)):
+        if key == "chunk_size" and value is None:
+            continue  # auto: rhoguide.campaign.config.auto_chunk_size
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ConfigError(f"{key} = {value!r}: must be an integer >= {low}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)

@@ -23,7 +23,35 @@ from rhoguide.errors import ConfigError
 
 __all__ = [
     "CampaignConfig",
+    "auto_chunk_size",
+    "without_legacy_chunk",
 ]
+
+#: Bounds of the automatic chunk size and the number of chunks it aims at: fewer, larger
+#: chunks amortise the per-step NumPy calls of the estimators (the lstm's above all) over
+#: more cases; 8 chunks keep two local workers balanced and a shard small enough to lose.
+CHUNK_MIN, CHUNK_MAX, CHUNKS_AIMED = 50, 250, 8
+
+
+def auto_chunk_size(cases: int) -> int:
+    """The chunk size a campaign of ``cases`` cases gets when none is given:
+    ceil(cases / 8) within [50, 250] (50, the earlier fixed default, up to 400 cases).
+
+    The results do not depend on it: every case draws from its own generator and every step
+    of the closed loop is row-wise. Full chunks of 32 cases and more fly bit for bit alike
+    (300 cases of each estimator in chunks of 50 and 250; the lstm also in 51 and 125);
+    in smaller chunks BLAS takes another float32 kernel for the network's products, whose
+    last bits move an lstm miss by at most 0.2 mm (tests/test_campaign.py)."""
+    return int(min(CHUNK_MAX, max(CHUNK_MIN, -(-int(cases) // CHUNKS_AIMED))))
+
+
+def without_legacy_chunk(d: Mapping[str, Any]) -> dict[str, Any]:
+    """``d`` (a stored study config, nested dicts included) without ``chunk_size`` entries of
+    50 or None: the fixed default of earlier versions and the automatic one of this, which
+    give the same results; a curriculum or reproduction stored before the automatic chunk
+    size resumes under it (its campaigns keep their stored chunks, ``run_campaign``)."""
+    return {k: (without_legacy_chunk(v) if isinstance(v, Mapping) else v)
+            for k, v in d.items() if not (k == "chunk_size" and v in (None, 50))}
 
 
 def _version() -> str:
@@ -89,7 +117,9 @@ class CampaignConfig:
         estimator_options: keyword options for the estimator (JSON-able).
         dispersions: dispersion spec string (see ``rhoguide.campaign.dispersions``).
         seed: campaign seed (>= 0); case i draws from ``default_rng([seed, i])``.
-        chunk_size: cases per chunk (fixed by the config so results do not depend on workers).
+        chunk_size: cases per chunk and shard; None (the default): ``auto_chunk_size(cases)``.
+            Stored in ``config.json`` so that a resumed run finds its shards; the results do
+            not depend on it (nor on the workers).
         noise: fly with the paper's measurement noise (``sensors.NoiseModel()``).
         gamma0: entry flight-path angle [rad]; None keeps the mission's default.
         save_dataset: also record features, truth density on the LSTM grid, etc.
@@ -105,7 +135,7 @@ class CampaignConfig:
     estimator_options: Mapping[str, Any] = field(default_factory=dict)
     dispersions: str = "paper"
     seed: int = 0
-    chunk_size: int = 50
+    chunk_size: int | None = None
     noise: bool = False
     gamma0: float | None = None
     save_dataset: bool = False
@@ -113,10 +143,18 @@ class CampaignConfig:
     vehicle: Any = None
     guidance: Any = None
     entry_dispersions: Any = None
+    #: True where ``chunk_size`` was left to ``auto_chunk_size`` (a resume then takes the
+    #: stored campaign's chunk size)
+    chunk_auto: bool = field(default=False, init=False, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.estimator, str) or not self.estimator:
             raise ConfigError(f"estimator must be a non-empty name, got {self.estimator!r}")
+        if self.chunk_size is None:
+            c = self.cases
+            if not isinstance(c, bool) and isinstance(c, (int, np.integer)) and c >= 1:
+                object.__setattr__(self, "chunk_size", auto_chunk_size(int(c)))
+                object.__setattr__(self, "chunk_auto", True)
         for name, low in (("cases", 1), ("chunk_size", 1), ("seed", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
@@ -177,7 +215,7 @@ class CampaignConfig:
         """Rebuild a config from :meth:`to_dict` output (e.g. a stored ``config.json``)."""
         d = {k: v for k, v in d.items()
              if k not in ("rhoguide_version", "truth_sha256", "truth_sha256_components")}
-        names = {f.name for f in dataclasses.fields(cls)}
+        names = {f.name for f in dataclasses.fields(cls) if f.init}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ConfigError(f"campaign config: unknown fields {unknown}; allowed {sorted(names)}")

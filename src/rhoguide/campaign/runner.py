@@ -232,6 +232,12 @@ def run_campaign(
 
     t0 = time.perf_counter()
     out = Path(out_dir)
+    if resume and config.chunk_auto:
+        # a campaign stored with another chunk size (given, or the fixed 50 of earlier
+        # versions) resumes with its own: the shards are its chunks, the results the same
+        stored_size = (storage.read_config(out) or {}).get("chunk_size")
+        if isinstance(stored_size, int) and stored_size >= 1 and stored_size != config.chunk_size:
+            config = dataclasses.replace(config, chunk_size=stored_size)
     resolved = config.to_dict()
     spec = config.spec
     if spec.kind == "gram":

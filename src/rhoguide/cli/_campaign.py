@@ -53,7 +53,7 @@ def campaign(
     workers: Annotated[int | None, typer.Option(help="worker processes (default: all cores; not with --backend serial)")] = None,  # noqa: E501
     backend: Annotated[BackendChoice, typer.Option(help="where chunks run")] = BackendChoice.local,  # noqa: E501
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address tcp://HOST:PORT (--backend dask only); default: a local cluster")] = None,  # noqa: E501
-    chunk_size: Annotated[int, typer.Option(help="cases per chunk/shard (fixed by the config)")] = 50,  # noqa: E501
+    chunk_size: Annotated[int | None, typer.Option(help="cases per chunk/shard, stored in config.json (default: 50 up to 400 cases, then cases/8 up to 250; the results do not depend on it)")] = None,  # noqa: E501
     noise: Annotated[bool, typer.Option("--noise", help="paper Table 4 measurement noise")] = False,  # noqa: E501
     save_dataset: Annotated[bool, typer.Option("--save-dataset", help="also store features and truth density (LSTM training data)")] = False,  # noqa: E501
     model: Annotated[Path | None, typer.Option(help="LSTM checkpoint (--estimator lstm only)")] = None,  # noqa: E501
@@ -85,7 +85,7 @@ def campaign(
     if cases > MAX_CASES:
         raise ConfigError(f"--cases = {cases}: at most {MAX_CASES}; split a larger study "
                           "into campaigns by --seed")
-    if chunk_size < 1:
+    if chunk_size is not None and chunk_size < 1:
         raise ConfigError(f"--chunk-size = {chunk_size}: must be an integer >= 1")
     if seed < 0:
         raise ConfigError(f"--seed = {seed}: must be an integer >= 0")

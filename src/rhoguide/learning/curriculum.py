@@ -39,7 +39,7 @@ import xarray as xr
 
 from rhoguide._environment import ENVIRONMENT_FILE, write_environment
 from rhoguide._io import write_json_atomic
-from rhoguide.campaign.config import CampaignConfig
+from rhoguide.campaign.config import CampaignConfig, without_legacy_chunk
 from rhoguide.campaign.executors import keep_workers
 from rhoguide.campaign.runner import run_campaign
 from rhoguide.campaign.summary import CURRICULUM_TOLERANCE, relative_change, stopping_rule
@@ -68,7 +68,7 @@ class CurriculumConfig:
     min_iterations: int = 2
     tolerance: float = CURRICULUM_TOLERANCE
     dispersions: str = "paper"
-    chunk_size: int = 50
+    chunk_size: int | None = None
     keep_previous: bool = False
     lateral: str = "deadband"
     common_draws: bool = True
@@ -80,6 +80,8 @@ class CurriculumConfig:
             d.pop("lateral")
         if not d["common_draws"]:  # curricula stored before the field flew fresh draws
             d.pop("common_draws")
+        if d["chunk_size"] is None:  # automatic (campaign.config.auto_chunk_size)
+            d.pop("chunk_size")
         return d
 
     def campaign_seed(self, k: int) -> int:
@@ -168,7 +170,8 @@ def _run(config: CurriculumConfig, out: Path, workers: int | None, backend: str,
         if not resume:
             raise FileExistsError(f"{out} holds a curriculum: pass resume=True (--resume) "
                                   "or choose another --out")
-        if state["config"] != json.loads(json.dumps(cfg_dict, default=float)):
+        if (without_legacy_chunk(state["config"])
+                != without_legacy_chunk(json.loads(json.dumps(cfg_dict, default=float)))):
             raise ValueError(f"{out} holds a curriculum with a different config")
     else:
         state = {"config": cfg_dict, "iterations": [], "converged": False, "final_model": None}

@@ -30,7 +30,7 @@ from typing import Any
 import xarray as xr
 
 from rhoguide._io import write_json_atomic
-from rhoguide.campaign.config import CampaignConfig
+from rhoguide.campaign.config import CampaignConfig, without_legacy_chunk
 from rhoguide.campaign.executors import keep_workers
 from rhoguide.campaign.runner import run_campaign
 from rhoguide.campaign.truth import nominal_truth
@@ -98,7 +98,8 @@ def reproduce(
         if not resume:
             raise ConfigError(f"{out} already holds a reproduction: pass --resume to continue "
                               "it or choose another --out")
-        if state["preset"] != json.loads(json.dumps(cfg, default=float)):
+        if (without_legacy_chunk(state["preset"])
+                != without_legacy_chunk(json.loads(json.dumps(cfg, default=float)))):
             raise ConfigError(f"{out} holds a reproduction with another preset/config; "
                               "choose another --out")
     else:

@@ -31,7 +31,7 @@ class StudyPreset:
     compare_seed: int = 7
     noisy_epochs: int = 500
     density_test_cases: int = 200
-    chunk_size: int = 50
+    chunk_size: int | None = None  # None: campaign.config.auto_chunk_size
     lateral: str = "deadband"  # guidance lateral channel; the paper's tables: deadband
 
     def to_dict(self) -> dict[str, Any]:
@@ -39,6 +39,8 @@ class StudyPreset:
         d["curriculum"] = self.curriculum.to_dict()
         if d["lateral"] == "deadband":  # reproductions stored before the field: deadband
             d.pop("lateral")
+        if d["chunk_size"] is None:  # automatic (campaign.config.auto_chunk_size)
+            d.pop("chunk_size")
         return d
 
 
