@@ -413,13 +413,12 @@ def test_real_results_do_not_depend_on_chunk_size(tmp_path):
 
 
 def test_lstm_results_do_not_depend_on_chunk_size(tmp_path):
-    """The network's batched float32 products, the measured baseline and the guard are
-    row-wise: chunks of 2 and of 6 cases fly the same. Not bit for bit: BLAS takes another
-    float32 kernel for a product this small, whose last bits differ (chunks of 32 cases and
-    more agreed bit for bit in every case measured, 50 against 250 included). Tolerance:
-    that rounding (1e-7 of eta) carried through the closed loop moved the miss by at most
-    0.17 mm in 48 noisy cases; 1 mm and a relative 1e-5 on every variable leave room and
-    still catch any row that reads another row (a miss changes by metres)."""
+    """The lstm steps a chunk in blocks of 50 cases (tests/test_export.py checks those bit
+    for bit); below 50, a chunk is one block, and BLAS rounds a float32 product of 2 rows
+    differently from one of 6 in the last bits. Tolerance: that rounding (1e-7 of eta)
+    carried through the closed loop moved the miss by at most 0.17 mm in 48 noisy cases;
+    1 mm and a relative 1e-5 on every variable leave room and still catch any row that
+    reads another row (a miss changes by metres)."""
     kw = {"estimator": "lstm", "cases": 6, "seed": 5, "noise": True}
     a = run_campaign(CampaignConfig(chunk_size=2, **kw), tmp_path / "a", backend="serial",
                      progress=False).dataset
@@ -432,15 +431,16 @@ def test_lstm_results_do_not_depend_on_chunk_size(tmp_path):
 def test_auto_chunk_size():
     from rhoguide.campaign.config import auto_chunk_size, without_legacy_chunk
 
-    # 50 (the earlier fixed default) up to 400 cases, then 8 chunks, at most 250 cases each
+    # 50 (the earlier fixed default) up to 400 cases, then about 8 chunks, in multiples of
+    # 50 (the lstm's row blocks) and at most 250 cases each
     assert [auto_chunk_size(n) for n in (1, 49, 50, 400, 401, 1000, 2000, 5000, 10**6)] == [
-        50, 50, 50, 50, 51, 125, 250, 250, 250]
+        50, 50, 50, 50, 100, 150, 250, 250, 250]
     cfg = CampaignConfig(estimator="oracle", cases=1000)
-    assert cfg.chunk_size == 125 and cfg.chunk_auto and cfg.n_chunks == 8
-    given = CampaignConfig(estimator="oracle", cases=1000, chunk_size=125)
+    assert cfg.chunk_size == 150 and cfg.chunk_auto and cfg.n_chunks == 7
+    given = CampaignConfig(estimator="oracle", cases=1000, chunk_size=150)
     assert not given.chunk_auto and given == cfg  # the flag is not part of the config
     assert CampaignConfig.from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
-    assert cfg.to_dict()["chunk_size"] == 125  # stored resolved, for --resume
+    assert cfg.to_dict()["chunk_size"] == 150  # stored resolved, for --resume
     with pytest.raises(ConfigError, match="cases"):  # a bad case count names that field
         CampaignConfig(estimator="oracle", cases=0)
     # study configs stored with the earlier fixed 50 compare equal to the automatic one

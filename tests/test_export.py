@@ -361,3 +361,34 @@ def test_onnx_of_a_plain_model(features, tmp_path):
     stepper.reset(features.shape[0])
     eta = np.stack([stepper.step(features[:, t]).copy() for t in range(features.shape[1])], 1)
     np.testing.assert_allclose(y, eta, rtol=0, atol=1e-6)
+
+
+def test_stepper_blocks_make_a_case_independent_of_its_chunk():
+    """A chunk is stepped in blocks of ``BLOCK_ROWS`` cases, each block (or its active rows)
+    one set of matrix products, so that a case flies bit for bit alike in any chunk whose
+    size is a multiple of 50: 130 rows with cases dropping out at random steps must give
+    exactly what three separate steppers of 50, 50 and 30 rows give (exact equality: the
+    point is that no BLAS rounding depends on the rows beside a case)."""
+    from rhoguide.learning.inference import BLOCK_ROWS
+
+    assert BLOCK_ROWS == 50
+    arrays = load_npz(DEFAULT_EXPORT)
+    ds = synthetic_cases(n_case=130, n_step=25, seed=5)
+    x = np.asarray(ds["features"].values, dtype=np.float64)
+    rng = np.random.default_rng(0)
+    stop = rng.integers(5, 25, size=130)  # the step at which each case stops advancing
+    whole = NumpyLSTMStepper(arrays)
+    whole.reset(130)
+    parts = [NumpyLSTMStepper(arrays) for _ in range(3)]
+    blocks = [slice(0, 50), slice(50, 100), slice(100, 130)]
+    for p, b in zip(parts, blocks, strict=True):
+        p.reset(b.stop - b.start)
+    for t in range(x.shape[1]):
+        active = t < stop
+        whole.step(x[:, t], active)
+        for p, b in zip(parts, blocks, strict=True):
+            p.step(x[b, t], active[b])
+    np.testing.assert_array_equal(whole.eta, np.concatenate([p.eta for p in parts]))
+    if whole.log_sigma is not None:
+        np.testing.assert_array_equal(whole.log_sigma,
+                                      np.concatenate([p.log_sigma for p in parts]))

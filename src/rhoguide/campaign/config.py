@@ -34,15 +34,16 @@ CHUNK_MIN, CHUNK_MAX, CHUNKS_AIMED = 50, 250, 8
 
 
 def auto_chunk_size(cases: int) -> int:
-    """The chunk size a campaign of ``cases`` cases gets when none is given:
-    ceil(cases / 8) within [50, 250] (50, the earlier fixed default, up to 400 cases).
+    """The chunk size a campaign of ``cases`` cases gets when none is given: ceil(cases / 8)
+    rounded up to a multiple of 50, within [50, 250] (50, the earlier fixed default, up to
+    400 cases; 1000 cases: 150; 2000 and more: 250).
 
-    The results do not depend on it: every case draws from its own generator and every step
-    of the closed loop is row-wise. Full chunks of 32 cases and more fly bit for bit alike
-    (300 cases of each estimator in chunks of 50 and 250; the lstm also in 51 and 125);
-    in smaller chunks BLAS takes another float32 kernel for the network's products, whose
-    last bits move an lstm miss by at most 0.2 mm (tests/test_campaign.py)."""
-    return int(min(CHUNK_MAX, max(CHUNK_MIN, -(-int(cases) // CHUNKS_AIMED))))
+    The results do not depend on it: every case draws from its own generator, every step of
+    the closed loop is row-wise, and the lstm steps its chunk in blocks of 50 cases
+    (``learning.inference.BLOCK_ROWS``), so a chunk whose size is a multiple of 50 flies
+    every case bit for bit as chunks of 50 do (tests/test_campaign.py)."""
+    n = -(-int(cases) // CHUNKS_AIMED)
+    return int(min(CHUNK_MAX, max(CHUNK_MIN, -(-n // CHUNK_MIN) * CHUNK_MIN)))
 
 
 def without_legacy_chunk(d: Mapping[str, Any]) -> dict[str, Any]:

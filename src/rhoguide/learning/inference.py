@@ -27,6 +27,14 @@ from rhoguide.learning.uncertainty import LOG_SIGMA_MAX, LOG_SIGMA_MIN, SpreadEx
 if TYPE_CHECKING:
     from rhoguide.learning.model import DensityLSTM
 
+#: Rows of every matrix product of a step. BLAS rounds a row's float32 dot products
+#: differently with the number and position of the rows multiplied with it, so a chunk is
+#: stepped in blocks of 50 cases (each block, or its active rows, one set of products): a
+#: case flies bit for bit alike in any chunk whose size is a multiple of 50 (the campaign
+#: chunk sizes, ``campaign.config.auto_chunk_size``), as in the chunks of 50 that
+#: campaigns used before choosing their size.
+BLOCK_ROWS = 50
+
 
 def _sigmoid(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     # 0.5 * (1 + tanh(x/2)): exact identity, no overflow, one transcendental
@@ -138,17 +146,46 @@ class NumpyLSTMStepper:
         dev = None if self._reference is None else density_deviation(raw, self._reference)
         x_in = self._inputs(raw, deviation=dev)
         xn = np.nan_to_num((x_in - self._f_mean) / self._f_std, nan=0.0).astype(self.dtype)
-        if active is None or bool(np.all(active)):
-            self.eta = self._advance(xn, self.h, self.c)
+        act = None if active is None else np.asarray(active, dtype=bool)
+        n = xn.shape[0]
+        if n <= BLOCK_ROWS:
+            self._step_block(slice(0, n), xn, raw, base, dev, act)
+        else:
+            for b0 in range(0, n, BLOCK_ROWS):
+                self._step_block(slice(b0, min(b0 + BLOCK_ROWS, n)), xn, raw, base, dev, act)
+        return self.eta
+
+    def _step_block(self, sl: slice, xn: np.ndarray, raw: np.ndarray, base: np.ndarray | None,
+                    dev: np.ndarray | None, active: np.ndarray | None) -> None:
+        """One step of the rows ``sl`` (at most ``BLOCK_ROWS``): the whole block when all of
+        it is active, else its active rows, each as one set of matrix products."""
+        if active is None or bool(np.all(active[sl])):
+            if sl.start == 0 and sl.stop == xn.shape[0]:  # the whole chunk: no copies
+                self.eta = self._advance(xn, self.h, self.c)
+                if base is not None:
+                    self.eta += log_density_to_eta(base)
+                if self.log_sigma is not None:
+                    self.log_sigma = self._spread(self._top, self._extra.step(raw, None, dev))
+                self.steps += 1
+                return
+            h = [a[sl] for a in self.h]
+            c = [a[sl] for a in self.c]
+            eta = self._advance(xn[sl], h, c)
             if base is not None:
-                self.eta += log_density_to_eta(base)
+                eta += log_density_to_eta(base[sl])
+            self.eta[sl] = eta
             if self.log_sigma is not None:
-                self.log_sigma = self._spread(self._top, self._extra.step(raw, None, dev))
-            self.steps += 1
-            return self.eta
-        rows = np.flatnonzero(active)
+                rows = np.arange(sl.start, sl.stop)
+                self.log_sigma[sl] = self._spread(self._top,
+                                                  self._extra.step(raw, rows, dev)[sl])
+            for layer in range(len(h)):
+                self.h[layer][sl] = h[layer]
+                self.c[layer][sl] = c[layer]
+            self.steps[sl] += 1
+            return
+        rows = sl.start + np.flatnonzero(active[sl])
         if rows.size == 0:
-            return self.eta
+            return
         h = [a[rows] for a in self.h]
         c = [a[rows] for a in self.c]
         self.eta[rows] = self._advance(xn[rows], h, c)
@@ -161,7 +198,6 @@ class NumpyLSTMStepper:
             self.h[layer][rows] = h[layer]
             self.c[layer][rows] = c[layer]
         self.steps[rows] += 1
-        return self.eta
 
 
 class TorchLSTMStepper:
