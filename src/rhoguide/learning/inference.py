@@ -168,36 +168,23 @@ class NumpyLSTMStepper:
                     self.log_sigma = self._spread(self._top, self._extra.step(raw, None, dev))
                 self.steps += 1
                 return
-            h = [a[sl] for a in self.h]
-            c = [a[sl] for a in self.c]
-            eta = self._advance(xn[sl], h, c)
-            if base is not None:
-                eta += log_density_to_eta(base[sl])
-            self.eta[sl] = eta
-            if self.log_sigma is not None:
-                rows = np.arange(sl.start, sl.stop)
-                self.log_sigma[sl] = self._spread(self._top,
-                                                  self._extra.step(raw, rows, dev)[sl])
-            for layer in range(len(h)):
-                self.h[layer][sl] = h[layer]
-                self.c[layer][sl] = c[layer]
-            self.steps[sl] += 1
-            return
-        rows = sl.start + np.flatnonzero(active[sl])
-        if rows.size == 0:
-            return
-        h = [a[rows] for a in self.h]
-        c = [a[rows] for a in self.c]
-        self.eta[rows] = self._advance(xn[rows], h, c)
+            idx: slice | np.ndarray = sl
+        else:
+            idx = sl.start + np.flatnonzero(active[sl])
+            if idx.size == 0:
+                return
+        h = [a[idx] for a in self.h]
+        c = [a[idx] for a in self.c]
+        eta = self._advance(xn[idx], h, c)
         if base is not None:
-            self.eta[rows] += log_density_to_eta(base[rows])
+            eta += log_density_to_eta(base[idx])
+        self.eta[idx] = eta
         if self.log_sigma is not None:
-            self.log_sigma[rows] = self._spread(self._top,
-                                                self._extra.step(raw, rows, dev)[rows])
+            self.log_sigma[idx] = self._spread(self._top, self._extra.step(raw, idx, dev)[idx])
         for layer in range(len(h)):
-            self.h[layer][rows] = h[layer]
-            self.c[layer][rows] = c[layer]
-        self.steps[rows] += 1
+            self.h[layer][idx] = h[layer]
+            self.c[layer][idx] = c[layer]
+        self.steps[idx] += 1
 
 
 class TorchLSTMStepper:

@@ -100,7 +100,7 @@ class SpreadExtraState:
         self.ema = np.full(n, np.nan)
         self.current = np.zeros((n, len(SPREAD_EXTRA)))
 
-    def step(self, x_raw: np.ndarray, rows: np.ndarray | None = None,
+    def step(self, x_raw: np.ndarray, rows: np.ndarray | slice | None = None,
              deviation: np.ndarray | None = None) -> np.ndarray:
         """Advance the rows ``rows`` (all when None); returns the current extras (N, 4).
         ``deviation``: the measured deviation of every row (N,), when the caller has it."""
