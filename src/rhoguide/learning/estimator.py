@@ -15,7 +15,7 @@ from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
 from rhoguide.estimators.classical import FadingMemoryEstimator
 from rhoguide.estimators.guard import DensityGuard, GuardConfig
 from rhoguide.learning.dataset import TARGET_ALTITUDES_M
-from rhoguide.learning.inference import BLOCK_ROWS
+from rhoguide.learning.inference import row_blocks
 
 #: The shipped pretrained model: the final curriculum model of ``reproduce --preset quick``.
 DEFAULT_CHECKPOINT: Path = Path(__file__).resolve().parents[1] / "data" / "lstm_quick.pt"
@@ -190,11 +190,9 @@ class LSTMEstimator(Estimator):
 
     def _network_density(self) -> OnboardDensity:
         eta = self.stepper.eta
-        if eta.shape[0] <= BLOCK_ROWS:
-            log_rho = _apply(eta, *self._op)
-        else:  # the same row blocks as the stepper's products (BLOCK_ROWS)
-            log_rho = np.concatenate([_apply(eta[b:b + BLOCK_ROWS], *self._op)
-                                      for b in range(0, eta.shape[0], BLOCK_ROWS)])
+        blocks = row_blocks(eta.shape[0])  # the same row blocks as the stepper's products
+        log_rho = (_apply(eta, *self._op) if len(blocks) == 1
+                   else np.concatenate([_apply(eta[b], *self._op) for b in blocks]))
         ones = np.ones(self.n)
         return OnboardDensity(log_density=log_rho, lift_scale=ones, drag_scale=ones.copy(),
                               grid=ONBOARD_GRID)

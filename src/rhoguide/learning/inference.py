@@ -36,6 +36,12 @@ if TYPE_CHECKING:
 BLOCK_ROWS = 50
 
 
+def row_blocks(n: int) -> list[slice]:
+    """The ``BLOCK_ROWS`` row blocks of a chunk of ``n`` cases (one, possibly empty, for
+    ``n`` <= 50)."""
+    return [slice(b, min(b + BLOCK_ROWS, n)) for b in range(0, max(n, 1), BLOCK_ROWS)]
+
+
 def _sigmoid(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     # 0.5 * (1 + tanh(x/2)): exact identity, no overflow, one transcendental
     out = np.multiply(x, 0.5, out=out)
@@ -147,12 +153,8 @@ class NumpyLSTMStepper:
         x_in = self._inputs(raw, deviation=dev)
         xn = np.nan_to_num((x_in - self._f_mean) / self._f_std, nan=0.0).astype(self.dtype)
         act = None if active is None else np.asarray(active, dtype=bool)
-        n = xn.shape[0]
-        if n <= BLOCK_ROWS:
-            self._step_block(slice(0, n), xn, raw, base, dev, act)
-        else:
-            for b0 in range(0, n, BLOCK_ROWS):
-                self._step_block(slice(b0, min(b0 + BLOCK_ROWS, n)), xn, raw, base, dev, act)
+        for sl in row_blocks(xn.shape[0]):
+            self._step_block(sl, xn, raw, base, dev, act)
         return self.eta
 
     def _step_block(self, sl: slice, xn: np.ndarray, raw: np.ndarray, base: np.ndarray | None,
