@@ -52,7 +52,9 @@ def interp_log(row, h0, dh, h):
 
 
 @njit(cache=True)
-def _derivative(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, out, aero):
+def _derivative(x, cos_sigma, sin_sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, out, aero):
+    """Rates of one state at the bank angle whose cosine and sine are given (the bank is held
+    over an RK4 step, so its step computes them once)."""
     px, py, pz, vx, vy, vz = x[0], x[1], x[2], x[3], x[4], x[5]
     rn = math.sqrt(px * px + py * py + pz * pz)
     vn = math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -67,8 +69,8 @@ def _derivative(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, out, aero):
     ux = vy * hz - vz * hy
     uy = vz * hx - vx * hz
     uz = vx * hy - vy * hx
-    cs = math.cos(sigma) / (vn * hn)
-    sn = math.sin(sigma) / hn
+    cs = cos_sigma / (vn * hn)
+    sn = sin_sigma / hn
     aero[0] = lift * (cs * ux + sn * hx) - d * vx / vn
     aero[1] = lift * (cs * uy + sn * hy) - d * vy / vn
     aero[2] = lift * (cs * uz + sn * hz) - d * vz / vn
@@ -84,16 +86,17 @@ def _derivative(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, out, aero):
 
 @njit(cache=True)
 def _rk4(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, dt, xn, k1, k2, k3, k4, tmp, aero):
-    _derivative(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, k1, aero)
+    c, sn = math.cos(sigma), math.sin(sigma)
+    _derivative(x, c, sn, row, h0, dh, inv2beta, ld, mu, rp, omega, k1, aero)
     for j in range(6):
         tmp[j] = x[j] + 0.5 * dt * k1[j]
-    _derivative(tmp, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, k2, aero)
+    _derivative(tmp, c, sn, row, h0, dh, inv2beta, ld, mu, rp, omega, k2, aero)
     for j in range(6):
         tmp[j] = x[j] + 0.5 * dt * k2[j]
-    _derivative(tmp, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, k3, aero)
+    _derivative(tmp, c, sn, row, h0, dh, inv2beta, ld, mu, rp, omega, k3, aero)
     for j in range(6):
         tmp[j] = x[j] + dt * k3[j]
-    _derivative(tmp, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, k4, aero)
+    _derivative(tmp, c, sn, row, h0, dh, inv2beta, ld, mu, rp, omega, k4, aero)
     for j in range(6):
         xn[j] = x[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
@@ -106,15 +109,15 @@ def _energy(x, rp, vscale2):
 
 
 @njit(cache=True)
-def _step_samples(x, row, h0, dh, inv2beta, ld, rp, kq):
+def _step_samples(x, row, h0, dh, inv2beta, load_factor, rp, kq):
     """Of one state, from one density lookup: the sensed aerodynamic load [m/s^2] (drag and
-    lift together), the Sutton-Graves stagnation-point heat rate kq sqrt(rho) V^3 [W/m^2]
-    (kq = k / sqrt(r_n)), the dynamic pressure rho V^2 / 2 [Pa] and the height above the
-    reference sphere [m]."""
+    lift together: drag times ``load_factor`` = sqrt(1 + (L/D)^2)), the Sutton-Graves
+    stagnation-point heat rate kq sqrt(rho) V^3 [W/m^2] (kq = k / sqrt(r_n)), the dynamic
+    pressure rho V^2 / 2 [Pa] and the height above the reference sphere [m]."""
     rn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
     v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
     rho = math.exp(interp_log(row, h0, dh, rn - rp))
-    load = rho * v2 * inv2beta * math.sqrt(1.0 + ld * ld)
+    load = rho * v2 * inv2beta * load_factor
     return load, kq * math.sqrt(rho) * v2 * math.sqrt(v2), 0.5 * rho * v2, rn - rp
 
 
@@ -149,12 +152,14 @@ def propagate_kernel(
         row = logtab[i]
         inv2beta = inv2betas[i]
         ld = lds[i]
+        load_factor = math.sqrt(1.0 + ld * ld)
         for j in range(6):
             xc[j] = x[i, j]
         tc = t
-        _load, q_prev, _q, _h = _step_samples(xc, row, h0, dh, inv2beta, ld, rp, kq)
+        _load, q_prev, _q, _h = _step_samples(xc, row, h0, dh, inv2beta, load_factor, rp, kq)
+        e1 = _energy(xc, rp, vscale2)
         for _ in range(nsub):
-            e0 = _energy(xc, rp, vscale2)
+            e0 = e1  # the energy of xc: the last step's end (xc is a copy of its xn)
             _rk4(xc, sigma[i], row, h0, dh, inv2beta, ld, mu, rp, omega, dt,
                  xn, k1, k2, k3, k4, tmp, aero)
             e1 = _energy(xn, rp, vscale2)
@@ -177,8 +182,8 @@ def propagate_kernel(
                 for j in range(6):
                     xc[j] = xn[j]
                 tc += frac
-                _load, q_new, q_dyn, _h = _step_samples(xc, row, h0, dh, inv2beta, ld, rp,
-                                                        kq)
+                _load, q_new, q_dyn, _h = _step_samples(xc, row, h0, dh, inv2beta,
+                                                        load_factor, rp, kq)
                 heat_load[i] += 0.5 * (q_prev + q_new) * frac
                 peak_heat[i] = max(peak_heat[i], q_new)
                 peak_q[i] = max(peak_q[i], q_dyn)
@@ -187,7 +192,7 @@ def propagate_kernel(
             for j in range(6):
                 xc[j] = xn[j]
             tc += dt
-            load, q_new, q_dyn, hgt = _step_samples(xc, row, h0, dh, inv2beta, ld, rp, kq)
+            load, q_new, q_dyn, hgt = _step_samples(xc, row, h0, dh, inv2beta, load_factor, rp, kq)
             if load > peak_load[i]:
                 peak_load[i] = load
             heat_load[i] += 0.5 * (q_prev + q_new) * dt
@@ -263,8 +268,8 @@ def state_derivative(x: np.ndarray, sigma: float, logtab_row: np.ndarray, h0: fl
     """Time derivative of one Mars-fixed state and its aerodynamic acceleration (for tests)."""
     out = np.empty(6)
     aero = np.empty(6)
-    _derivative(np.asarray(x, float), sigma, logtab_row, h0, dh, 0.5 / beta, lift_to_drag,
-                MU_MARS, R_MARS, OMEGA_MARS, out, aero)
+    _derivative(np.asarray(x, float), math.cos(sigma), math.sin(sigma), logtab_row, h0, dh,
+                0.5 / beta, lift_to_drag, MU_MARS, R_MARS, OMEGA_MARS, out, aero)
     return out, aero[:3].copy()
 
 
