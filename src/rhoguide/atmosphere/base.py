@@ -177,7 +177,7 @@ class AtmosphereTable(Atmosphere):
             object.__setattr__(self, name, _readonly(getattr(self, name), n, name))
         for name in ("density", "pressure", "temperature"):
             v = getattr(self, name)
-            if not (np.all(np.isfinite(v)) and np.all(v > 0)):
+            if not (np.isfinite(v).all() and (v > 0).all()):
                 raise ValueError(f"AtmosphereTable.{name} must be finite and positive")
         object.__setattr__(self, "rpscale", float(self.rpscale))
         object.__setattr__(self, "correlation_length", float(self.correlation_length))

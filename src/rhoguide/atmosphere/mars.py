@@ -99,8 +99,17 @@ def inverse_split_deviation(x: ArrayLike, sigma: ArrayLike, rpscale: float = 1.0
 def dust_factor(altitude: ArrayLike, dust: float) -> np.ndarray:
     """Density multiplier of dust optical depth ``dust`` relative to tau = 0.1 (docs/design.md
     s.3)."""
+    return _dust_from_log_ratio(_dust_log_ratio(altitude), dust)
+
+
+def _dust_log_ratio(altitude: ArrayLike) -> np.ndarray:
+    """ln(rho(tau=3) / rho(tau=0.1)) at ``altitude`` [m]: the altitude part of ``dust_factor``."""
     hk = np.clip(np.asarray(altitude, dtype=float) / KM, _DUST_H_KM[0], _DUST_H_KM[-1])
-    return np.exp((dust - DUST_MIN) / (3.0 - DUST_MIN) * _DUST_LOG(hk))
+    return _DUST_LOG(hk)
+
+
+def _dust_from_log_ratio(log_ratio: np.ndarray, dust: float) -> np.ndarray:
+    return np.exp((dust - DUST_MIN) / (3.0 - DUST_MIN) * log_ratio)
 
 
 def wave_factor(altitude: ArrayLike, wave_offset: float) -> np.ndarray:
@@ -109,9 +118,17 @@ def wave_factor(altitude: ArrayLike, wave_offset: float) -> np.ndarray:
     W is floored at WAVE_FLOOR = 0.1 so that A0 < 0.1 (A0 = 0 would empty the atmosphere above
     100 km) keeps a positive density; 0.1 is the factor of GRAM's own density clip.
     """
+    return _wave_from_shape(_wave_shape(altitude), wave_offset)
+
+
+def _wave_shape(altitude: ArrayLike) -> np.ndarray:
+    """f(h) = exp((min(h, 100 km) - 100 km) / 20 km): the altitude part of ``wave_factor``."""
     hk = np.asarray(altitude, dtype=float) / KM
-    f = np.exp((np.minimum(hk, 100.0) - 100.0) / 20.0)
-    return np.maximum(1.0 + f * (wave_offset - 1.0), WAVE_FLOOR)
+    return np.exp((np.minimum(hk, 100.0) - 100.0) / 20.0)
+
+
+def _wave_from_shape(shape: np.ndarray, wave_offset: float) -> np.ndarray:
+    return np.maximum(1.0 + shape * (wave_offset - 1.0), WAVE_FLOOR)
 
 
 def fitted_mean_log_density(altitude: ArrayLike, latitude: float) -> np.ndarray:
@@ -180,6 +197,18 @@ def _rethermalise(h: np.ndarray, p: np.ndarray, t: np.ndarray, eps: np.ndarray
     return p2 / (R_GAS_MARS * t2), p2, t2
 
 
+@lru_cache(maxsize=1)
+def _truth_grid_shapes() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The altitude-only parts of every column on TRUTH_GRID, computed once: the dust
+    log-ratio (``dust_factor``), the wave-offset shape (``wave_factor``) and GRAM's relative
+    sigma (``relative_sigma``). Read-only."""
+    h = TRUTH_GRID.values
+    out = (_dust_log_ratio(h), _wave_shape(h), relative_sigma(h))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
 @lru_cache(maxsize=16)
 def _fitted_mean_density(latitude: float) -> np.ndarray:
     """exp(``fitted_mean_log_density``) on TRUTH_GRID, cached by latitude: the part of the mean
@@ -200,12 +229,13 @@ def _mean_arrays(
     column re-integrated hydrostatically with its surface pressure kept (before the wave
     offset); (0, 0, seed) leaves the mean unchanged."""
     h = TRUTH_GRID.values
-    rho = _fitted_mean_density(latitude) * dust_factor(h, dust)
+    dust_log, wave_shape, _ = _truth_grid_shapes()
+    rho = _fitted_mean_density(latitude) * _dust_from_log_ratio(dust_log, dust)
     p = hydrostatic_pressure(h, rho)
     t = p / (rho * R_GAS_MARS)
     if thermal[0] != 0.0 or thermal[1] != 0.0:
         rho, p, t = _rethermalise(h, p, t, thermal_factor(h, *thermal))
-    w = wave_factor(h, wave_offset)
+    w = _wave_from_shape(wave_shape, wave_offset)
     out = (rho * w, p * w, t)
     for a in out:
         a.setflags(write=False)
@@ -254,9 +284,8 @@ class MarsAtmosphere(Atmosphere):
             (float(self.thermal_offset), float(self.thermal_sd), self.thermal_seed))
         self._mean_profile = (rho_m, p_m, t_m)
         self._mean: AtmosphereTable | None = None  # built by mean_state when first asked
-        h = TRUTH_GRID.values
         z = gauss_markov(TRUTH_GRID, self.correlation_length, np.random.default_rng(self.seed))
-        sig = relative_sigma(h)
+        sig = _truth_grid_shapes()[2]
         rho = rho_m * (1.0 + split_deviation(z, sig, self.rpscale))
         t = p_m / (rho * R_GAS_MARS)  # isobaric perturbation
         self._table = AtmosphereTable(
