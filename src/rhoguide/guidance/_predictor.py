@@ -37,8 +37,15 @@ GROUND_Z = 0.0
 
 
 @njit(cache=True)
-def _planar_rates(e, r, gam, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, out):
-    sig = sig0 + (e - e0) / (ef - e0) * (sigf - sig0)
+def _bank_cos(e, sig0, e0, ef, sigf):
+    """cos of the FNPEG bank magnitude at energy e (paper eq. 13)."""
+    return math.cos(sig0 + (e - e0) / (ef - e0) * (sigf - sig0))
+
+
+@njit(cache=True)
+def _planar_rates(e, r, gam, cos_sig, row, h0, dh, kl, kd, ld, k_drag, rp, out):
+    """Energy rates of (r, gamma, s) and the drag (out[3]) at energy e, with the bank's
+    cosine ``cos_sig`` there (``_bank_cos``; the two mid-step stages of RK4 share it)."""
     v2 = 2.0 * (1.0 / r - e)
     if v2 <= 1e-12:
         return False
@@ -47,9 +54,10 @@ def _planar_rates(e, r, gam, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag
     lift = kl * ld * rho * v2 * k_drag
     if d <= 1e-12:
         return False
+    cg = math.cos(gam)
     out[0] = math.sin(gam) / d
-    out[1] = (lift * math.cos(sig) + (v2 - 1.0 / r) * math.cos(gam) / r) / (v2 * d)
-    out[2] = -math.cos(gam) / (r * d)
+    out[1] = (lift * cos_sig + (v2 - 1.0 / r) * cg / r) / (v2 * d)
+    out[2] = -cg / (r * d)
     out[3] = d
     return True
 
@@ -60,12 +68,14 @@ def _planar_rk4(e, y, de, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, r
     """One RK4 step of de from (e, y = [r, gamma, s]) given k1, the rates at its start; y is
     advanced in place. False if a stage left the model (no speed or no drag)."""
     r, gam = y[0], y[1]
-    ok = _planar_rates(e + 0.5 * de, r + 0.5 * de * k1[0], gam + 0.5 * de * k1[1], sig0, e0, ef,
-                       sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k2)
-    ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k2[0], gam + 0.5 * de * k2[1], sig0, e0,
-                        ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k3)
-    ok &= _planar_rates(e + de, r + de * k3[0], gam + de * k3[1], sig0, e0, ef, sigf, row, h0,
-                        dh, kl, kd, ld, k_drag, rp, k4)
+    c_mid = _bank_cos(e + 0.5 * de, sig0, e0, ef, sigf)
+    ok = _planar_rates(e + 0.5 * de, r + 0.5 * de * k1[0], gam + 0.5 * de * k1[1], c_mid, row,
+                       h0, dh, kl, kd, ld, k_drag, rp, k2)
+    ok &= _planar_rates(e + 0.5 * de, r + 0.5 * de * k2[0], gam + 0.5 * de * k2[1], c_mid, row,
+                        h0, dh, kl, kd, ld, k_drag, rp, k3)
+    ok &= _planar_rates(e + de, r + de * k3[0], gam + de * k3[1],
+                        _bank_cos(e + de, sig0, e0, ef, sigf), row, h0, dh, kl, kd, ld, k_drag,
+                        rp, k4)
     if not ok:
         return False
     y[0] += de / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
@@ -102,8 +112,8 @@ def predict_planar_drag(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, l
     e = e0
     k = 0
     while (k < n) if uniform else (e < ef):
-        if not _planar_rates(e, y[0], y[1], sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag,
-                             rp, k1):
+        if not _planar_rates(e, y[0], y[1], _bank_cos(e, sig0, e0, ef, sigf), row, h0, dh, kl,
+                             kd, ld, k_drag, rp, k1):
             return SKIP_Z
         last = False
         if uniform:
