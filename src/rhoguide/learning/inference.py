@@ -153,21 +153,25 @@ class NumpyLSTMStepper:
         x_in = self._inputs(raw, deviation=dev)
         xn = np.nan_to_num((x_in - self._f_mean) / self._f_std, nan=0.0).astype(self.dtype)
         act = None if active is None else np.asarray(active, dtype=bool)
+        # the spread head's extra features are per row (no products): one call for the chunk
+        extra = None if self.log_sigma is None else self._extra.step(
+            raw, None if act is None or act.all() else np.flatnonzero(act), dev)
         for sl in row_blocks(xn.shape[0]):
-            self._step_block(sl, xn, raw, base, dev, act)
+            self._step_block(sl, xn, base, extra, act)
         return self.eta
 
-    def _step_block(self, sl: slice, xn: np.ndarray, raw: np.ndarray, base: np.ndarray | None,
-                    dev: np.ndarray | None, active: np.ndarray | None) -> None:
+    def _step_block(self, sl: slice, xn: np.ndarray, base: np.ndarray | None,
+                    extra: np.ndarray | None, active: np.ndarray | None) -> None:
         """One step of the rows ``sl`` (at most ``BLOCK_ROWS``): the whole block when all of
-        it is active, else its active rows, each as one set of matrix products."""
+        it is active, else its active rows, each as one set of matrix products; ``extra``:
+        the spread head's extra features of every row, already advanced."""
         if active is None or bool(np.all(active[sl])):
             if sl.start == 0 and sl.stop == xn.shape[0]:  # the whole chunk: no copies
                 self.eta = self._advance(xn, self.h, self.c)
                 if base is not None:
                     self.eta += log_density_to_eta(base)
-                if self.log_sigma is not None:
-                    self.log_sigma = self._spread(self._top, self._extra.step(raw, None, dev))
+                if extra is not None:
+                    self.log_sigma = self._spread(self._top, extra)
                 self.steps += 1
                 return
             idx: slice | np.ndarray = sl
@@ -181,8 +185,8 @@ class NumpyLSTMStepper:
         if base is not None:
             eta += log_density_to_eta(base[idx])
         self.eta[idx] = eta
-        if self.log_sigma is not None:
-            self.log_sigma[idx] = self._spread(self._top, self._extra.step(raw, idx, dev)[idx])
+        if extra is not None and self.log_sigma is not None:
+            self.log_sigma[idx] = self._spread(self._top, extra[idx])
         for layer in range(len(h)):
             self.h[layer][idx] = h[layer]
             self.c[layer][idx] = c[layer]
