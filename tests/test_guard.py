@@ -96,7 +96,8 @@ def test_bias_correction_shifts_the_primary_by_the_gain_beyond_the_deadzone():
     ones = np.ones(3)
     od = g.select(OnboardDensity(log_rho, ones, ones), OnboardDensity(log_rho, ones, ones))
     np.testing.assert_allclose(od.log_density[:, 0], [-0.1, 0.0, 0.15], atol=1e-15)
-    off = DensityGuard(GuardConfig())  # bias_gain 0 (the default): the primary as it is
+    assert GuardConfig().bias_gain == 0.25  # the default (docs/robustness.md s.7)
+    off = DensityGuard(GuardConfig(bias_gain=0.0))  # no correction: the primary as it is
     off.reset(3, None)
     off.bias[:] = 0.3
     assert off.select(OnboardDensity(log_rho, ones, ones),
@@ -106,14 +107,16 @@ def test_bias_correction_shifts_the_primary_by_the_gain_beyond_the_deadzone():
 def test_bias_correction_on_a_thinner_whole_column():
     """A column 0.8x the built-in model at every altitude (a lower surface pressure): the
     network forecasts the deviation it measures to shrink toward the ground, as it does in
-    every training column, so it forecasts too dense; the bias state sees it and, when
-    enabled, takes most of the overshoot out."""
+    every training column, so it forecasts too dense; the bias state sees it, the default
+    gain takes part of the overshoot out and a gain of 0.5 most of it."""
     mission, tabs = _draws(8, 0.8)
     v, g = Vehicle(), GuidanceConfig()
-    plain = make_estimator("lstm")
+    plain = make_estimator("lstm", guard={"bias_gain": 0.0})
     miss_plain = simulate(mission, v, g, tabs, plain).miss
     fixed = make_estimator("lstm", guard={"bias_gain": 0.5})
     miss_fixed = simulate(mission, v, g, tabs, fixed).miss
+    # the default corrects a quarter of the bias (GuardConfig.bias_gain = 0.25)
+    miss_default = simulate(mission, v, g, tabs, make_estimator("lstm")).miss
     # the bias is recorded whether or not it is applied: on these draws its largest size is
     # 0.14-0.27 in every case, against a median of 0.12 on the paper's dispersions
     assert (plain.diagnostics()["guard_max_bias"] > 0.1).all()
@@ -121,6 +124,9 @@ def test_bias_correction_on_a_thinner_whole_column():
     # filter (60 cases: 1.91 -> 0.70 km, docs/robustness.md s.7); the bound leaves room for
     # a different BLAS in the last bits of the network
     assert miss_fixed.mean() < 0.5 * miss_plain.mean()
+    # measured 1.09 km with the default (0.48 at gain 0.5, 1.91 uncorrected): 0.35 km below
+    # the upper bound, 0.6 km above the lower
+    assert miss_fixed.mean() < miss_default.mean() < 0.75 * miss_plain.mean()
 
 
 def test_guarded_estimator_wraps_any_estimator():

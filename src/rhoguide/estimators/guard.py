@@ -15,9 +15,11 @@ model involved). :class:`DensityGuard` compares a primary estimator with it twic
 A persistent *signed* forecast residual is tracked as well (``bias``): an atmosphere whose
 deviation from the training columns persists toward the ground, as a whole-column density
 factor (another surface pressure) does, makes the network forecast too dense or too thin by
-the same sign step after step while every residual stays inside its tolerance. With
-``GuardConfig.bias_gain`` > 0 the primary's profile is shifted by that bias (opt-in: on the
-training distribution it costs tail accuracy, ``docs/robustness.md`` s.7).
+the same sign step after step while every residual stays inside its tolerance. The
+primary's profile is shifted by a quarter of that bias (``GuardConfig.bias_gain`` = 0.25,
+chosen on the built-in model's stress sets: it cuts the cases lost to the filter under a
+whole-column offset by half and costs nothing on the paper's dispersions; a cold column whose
+deviation vanishes toward the ground pays for it, ``docs/robustness.md`` s.7).
 
 A third check compares forecast skill: the exponentially weighted mean |r_f| of the primary and
 of the fallback at leads of ``lag`` and ``2 lag`` steps; the primary yields where the fallback
@@ -63,11 +65,15 @@ class GuardConfig:
             than this (natural log), [0, 5].
         activation_load: sensed load from which the residuals are evaluated [m/s^2]
             (below it drag is too small to measure density well), [0, 100].
-        bias_gain: opt-in bias correction, [0, 2]: the primary's profile is shifted by
+        bias_gain: bias correction, [0, 2]: the primary's profile is shifted by
             ``-bias_gain * sign(b) * max(|b| - bias_deadzone, 0)``, where b is the
             exponentially weighted mean of its *signed* forecast residual at lead ``lag``
-            (ln; + = it forecast the air too dense). 0 (the default) leaves the primary as
-            it is; b is tracked and reported (``guard_max_bias``) either way.
+            (ln; + = it forecast the air too dense). 0 leaves the primary as it is; b is
+            tracked and reported (``guard_max_bias``) either way. Default 0.25
+            (``docs/robustness.md`` s.7: chosen on the built-in stress sets as the gain
+            with the fewest cases lost to the filter under whole-column offsets whose
+            paper-dispersion mean is no worse than uncorrected; held out on every shared
+            MarsGRAM source afterwards).
         bias_weight: weight of each new signed residual in b, [0.001, 1].
         bias_deadzone: |b| below which nothing is corrected (ln), [0, 5].
     """
@@ -79,7 +85,7 @@ class GuardConfig:
     skill_weight: float = 0.2
     skill_margin: float = 0.1
     activation_load: float = ACTIVATION_LOAD
-    bias_gain: float = 0.0
+    bias_gain: float = 0.25
     bias_weight: float = 0.2
     bias_deadzone: float = 0.0
 
