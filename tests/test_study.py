@@ -87,8 +87,11 @@ def test_reproduce_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.Mon
     preset = rp.StudyPreset("tiny", cur, compare_cases=6, noisy_epochs=1,
                             density_test_cases=8, chunk_size=6)
     out = tmp_path / "study"
-    res = rp.reproduce(preset, out, backend="serial", progress=False, device="cpu",
-                       log=lambda s: None)
+    logged: list[str] = []
+    # the local backend: the noisy model trains in a process of its own beside the next stages
+    res = rp.reproduce(preset, out, backend="local", workers=1, progress=False, device="cpu",
+                       log=logged.append)
+    assert any("noisy-model (in a process of its own" in line for line in logged)
     report = (out / "report.md").read_text()
     for est in rp.ESTIMATORS:
         assert est in res.tables["noiseless"] and est in res.tables["noisy"]
@@ -107,6 +110,18 @@ def test_reproduce_end_to_end_and_resume(tmp_path: Path, monkeypatch: pytest.Mon
     bands = json.loads((out / "bands" / "bands.json").read_text())
     assert [r["source"] for r in bands["in_sample"]] == [n for n, _, _ in rp.BAND_SOURCES]
     assert (out / "bands" / "model.pt").exists() and "Density bands" in report
+    state = json.loads((out / "state.json").read_text())
+    assert state["stages"]["noisy-model"] > 0.0
+    # the noisy model trained beside the other stages equals one trained here, in order (as
+    # the serial backend does): the same data, seed and single torch thread, bit for bit
+    import torch
+
+    cur = json.loads((out / "curriculum" / "state.json").read_text())
+    tc = replace(preset.curriculum.train, epochs=preset.noisy_epochs, seed=99, device="cpu")
+    rp._train_noisy_model(out / "curriculum", Path(cur["final_model"]), tmp_path / "noisy2", tc)
+    a = torch.load(out / "noisy-model" / "model" / "best.pt", weights_only=True)["state_dict"]
+    b = torch.load(tmp_path / "noisy2" / "model" / "best.pt", weights_only=True)["state_dict"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
     # interrupt after the comparison: forget the last stages, then resume; nothing earlier may
     # run again (the curriculum and campaigns would raise if called)

@@ -3,15 +3,19 @@
 Stages (each skipped on ``--resume`` once finished; each campaign and training resumes inside):
   1. curriculum   exponential-model data, first training, LSTM-in-the-loop iterations
                   (paper s. IV, Algorithm 1)
-  2. density      density accuracy of the first network on held-out cases (paper Fig. 6),
+  2. noisy-model  the final network retrained once on noisy measurements (paper s. V.A); with
+                  a local or Dask backend in a process of its own, beside stages 3-6
+  3. density      density accuracy of the first network on held-out cases (paper Fig. 6),
                   beside the ideal causal predictor's irreducible error
-  3. noisy-model  the final network retrained once on noisy measurements (paper s. V.A)
-  4. compare      exponential, fading-memory, lstm, ideal and oracle on the same draws,
-                  noiseless and with the noise of Table 4 (paper Tables 7 and 9)
+  4. compare      exponential, fading-memory, ekf, lstm, ideal and oracle on the same draws,
+                  noiseless (paper Table 7)
   5. compare-predictive  (beyond the paper) fading-memory, lstm and oracle with the predictive
                   lateral channel on the first ``PREDICTIVE_CASES`` of the same draws, beside
                   their deadband rows on those cases (only when the study flies the deadband)
-  6. report       tables (Markdown + CSV), figures 4-11, config, versions, wall times, device
+  6. bands        the final network's density bands calibrated on built-in sets
+  7. compare-noisy  the same with the noise of Table 4 and the noisy model (paper Table 9)
+  8. generalize   (with ``sources``) the final model on real MarsGRAM sets
+  9. report       tables (Markdown + CSV), figures 4-11, config, versions, wall times, device
 
 This package module is the pipeline; ``reproduce.presets`` holds what each study runs and
 ``reproduce.report`` writes the report from the stages' stored results.
@@ -36,6 +40,7 @@ from rhoguide.campaign.runner import run_campaign
 from rhoguide.campaign.truth import nominal_truth
 from rhoguide.errors import ConfigError
 from rhoguide.learning.curriculum import run_curriculum
+from rhoguide.learning.train import TrainConfig
 from rhoguide.reproduce.presets import (
     BAND_SOURCES,
     ESTIMATORS,
@@ -149,30 +154,19 @@ def reproduce(
         ev = evaluate_density(model, test, out_dir=out / "density")
         write_json_atomic(out / "density" / "density_error.json", ev.to_dict())
 
-    stage("density", do_density)
 
     noisy_dir = out / "noisy-model"
-
-    def do_noisy() -> None:
-        from rhoguide.learning.dataset import build_dataset, open_dataset, save_dataset
-        from rhoguide.learning.model import load_checkpoint
-        from rhoguide.learning.train import train
-
-        last_campaign = sorted(p for p in cur_dir.glob("iter-*/campaign") if
-                               (p / "cases.nc").exists())[-1]
-        path = noisy_dir / "dataset.nc"
-        noisy_dir.mkdir(parents=True, exist_ok=True)
-        if not path.exists():
-            with xr.open_dataset(last_campaign / "cases.nc", engine="h5netcdf") as f:
-                save_dataset(build_dataset(f.load(), noise=True, seed=1), path)
-        init, _ = load_checkpoint(final_model)
-        tc = replace(curriculum_cfg.train, epochs=preset.noisy_epochs, seed=99)
-        train(open_dataset(path), tc, noisy_dir / "model",
-              resume=(noisy_dir / "model" / "last.pt").exists(), progress=progress,
-              init_model=init)
-
-    stage("noisy-model", do_noisy)
     noisy_model = noisy_dir / "model" / "best.pt"
+    noisy_args = (cur_dir, final_model, noisy_dir,
+                  replace(curriculum_cfg.train, epochs=preset.noisy_epochs, seed=99))
+    # The noisy model's training (one torch thread) needs nothing that the density, noiseless
+    # comparison and bands stages make, and they need nothing of it: beside a local or Dask
+    # backend it trains in a process of its own while those stages run, so the two cores are
+    # both busy; the serial backend keeps every stage in this process, in order.
+    beside = None
+    if "noisy-model" not in stages and backend != "serial":
+        log("reproduce: stage noisy-model (in a process of its own, beside the next stages)")
+        beside = _BesideStage(_train_noisy_model, *noisy_args)
 
     def comparison(noise: bool) -> Callable[[], None]:
         def run() -> None:
@@ -192,18 +186,31 @@ def reproduce(
                              resume=(d / "config.json").exists(), progress=progress)
         return run
 
-    stage("compare", comparison(False))
-    stage("compare-noisy", comparison(True))
-    if preset.lateral == "deadband":
-        stage("compare-predictive", lambda: _predictive_comparison(
-            out, preset, final_model, workers, backend, scheduler, progress, log))
+    def do_noisy() -> None:
+        _train_noisy_model(*noisy_args, progress=progress)
 
     def do_bands() -> None:
         calibrate_bands_stage(final_model, out / "bands", preset, list(sources),
                               workers=workers, backend=backend, scheduler=scheduler,
                               progress=progress, log=log)
 
-    stage("bands", do_bands)
+    try:
+        stage("density", do_density)
+        stage("compare", comparison(False))
+        if preset.lateral == "deadband":
+            stage("compare-predictive", lambda: _predictive_comparison(
+                out, preset, final_model, workers, backend, scheduler, progress, log))
+        stage("bands", do_bands)
+        if beside is not None:
+            log("reproduce: waiting for the noisy model")
+            stages["noisy-model"] = beside.result()
+            write_json_atomic(state_path, state)
+        else:
+            stage("noisy-model", do_noisy)
+    finally:
+        if beside is not None:
+            beside.stop()
+    stage("compare-noisy", comparison(True))
     if sources:
         from rhoguide.generalize import generalize
 
@@ -224,6 +231,53 @@ def reproduce(
     stage("report", do_report)
     return ReproduceResult(out, out / "report.md", tables, dict(stages))
 
+
+
+def _train_noisy_model(cur_dir: Path, final_model: Path, noisy_dir: Path, train: TrainConfig,
+                       progress: bool = False) -> float:
+    """The noisy-model stage (paper s. V.A): the last curriculum campaign's flights with the
+    noise of Table 4 as a data set, and the final network retrained on it (warm start; the
+    training resumes from ``last.pt``). Returns its wall time [s]."""
+    from rhoguide.learning.dataset import build_dataset, open_dataset, save_dataset
+    from rhoguide.learning.model import load_checkpoint
+    from rhoguide.learning.train import train as train_model
+
+    t0 = time.perf_counter()
+    last_campaign = sorted(p for p in cur_dir.glob("iter-*/campaign") if
+                           (p / "cases.nc").exists())[-1]
+    path = noisy_dir / "dataset.nc"
+    noisy_dir.mkdir(parents=True, exist_ok=True)
+    if not path.exists():
+        with xr.open_dataset(last_campaign / "cases.nc", engine="h5netcdf") as f:
+            save_dataset(build_dataset(f.load(), noise=True, seed=1), path)
+    init, _ = load_checkpoint(final_model)
+    train_model(open_dataset(path), train, noisy_dir / "model",
+                resume=(noisy_dir / "model" / "last.pt").exists(), progress=progress,
+                init_model=init)
+    return time.perf_counter() - t0
+
+
+class _BesideStage:
+    """A stage function run in a spawned process of its own while the driver goes on
+    (``result`` waits for it; ``stop`` ends it if it still runs, e.g. on Ctrl-C)."""
+
+    def __init__(self, fn: Callable[..., float], *args: Any) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        self._future = self._pool.submit(fn, *args)
+
+    def result(self) -> float:
+        return float(self._future.result())
+
+    def stop(self) -> None:
+        procs = list(getattr(self._pool, "_processes", {}).values())
+        self._pool.shutdown(wait=self._future.done(), cancel_futures=True)
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+                p.join()
 
 def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
                           sources: Sequence[str] = (), workers: int | None = None,
