@@ -18,7 +18,7 @@ factor (another surface pressure) does, makes the network forecast too dense or 
 the same sign step after step while every residual stays inside its tolerance. The
 primary's profile is shifted by a quarter of that bias (``GuardConfig.bias_gain`` = 0.25,
 chosen on the built-in model's stress sets: it cuts the cases lost to the filter under a
-whole-column offset by half and costs nothing on the paper's dispersions; a cold column whose
+whole-column offset by half and keeps the mean on the paper's dispersions; a cold column whose
 deviation vanishes toward the ground pays for it, ``docs/robustness.md`` s.7).
 
 A third check compares forecast skill: the exponentially weighted mean |r_f| of the primary and
