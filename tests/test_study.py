@@ -180,3 +180,18 @@ def test_compare_command_writes_table_and_figures(exp_campaign: Path, tmp_path: 
     assert "2.93" in (out / "table.md").read_text()  # the paper's exponential row beside ours
     bad = CliRunner().invoke(app, ["compare", str(tmp_path / "nope")])
     assert bad.exit_code == 2 and "cases.nc" in bad.output
+
+
+def test_a_stage_beside_the_driver_hands_its_error_back(tmp_path: Path) -> None:
+    """The noisy-model stage in its own process: an error there (here, a curriculum folder
+    without campaigns) reaches the driver as the stage's exception, and stopping the stage
+    afterwards neither hangs nor leaves the process running."""
+    import rhoguide.reproduce as rp
+
+    beside = rp._BesideStage(rp._train_noisy_model, tmp_path / "no-curriculum",
+                             tmp_path / "none.pt", tmp_path / "noisy", TINY_TRAIN)
+    with pytest.raises(IndexError):
+        beside.result()
+    procs = list((getattr(beside._pool, "_processes", None) or {}).values())
+    beside.stop()
+    assert not any(p.is_alive() for p in procs)
