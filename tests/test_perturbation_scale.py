@@ -125,3 +125,56 @@ def test_nominal_truth_centres_the_thermal_and_scale_knobs():
     np.testing.assert_allclose(half.pressure, 0.5 * paper.pressure, rtol=1e-15)
     np.testing.assert_array_equal(half.temperature, paper.temperature)
     np.testing.assert_array_equal(nominal_truth("uniform:scale=0.5..2").density, paper.density)
+
+
+def test_gram_scale_spec_parses_names_draws_and_validates(tmp_path):
+    path = tmp_path / "LAT20N.txt.gz"
+    spec = parse_dispersions(f"gram:{path},scale=0.8..1.25")
+    assert (spec.kind, spec.gram_path, spec.scale) == ("gram", str(path), (0.8, 1.25))
+    assert np.isnan(spec.rpscale)
+    assert spec.name == f"gram:{path},scale=0.8..1.25" and parse_dispersions(spec.name) == spec
+    # options in either order give one canonical spec (rpscale first)
+    both = parse_dispersions(f"gram:{path},scale=1.2,rpscale=2")
+    assert both == parse_dispersions(f"gram:{path},rpscale=2,scale=1.2")
+    assert both.name == f"gram:{path},rpscale=2,scale=1.2" and both.rpscale == 2.0
+    assert source_tag(spec.name) == "LAT20N_sc0.8..1.25"
+    assert source_tag(both.name) == "LAT20N_rp2_sc1.2"
+    # the factor is log-uniform on the range, from the same variate as the built-in knob's;
+    # the noise seed is the unscaled spec's, and an unscaled spec still draws NaN
+    plain = parse_dispersions(f"gram:{path}")
+    builtin = parse_dispersions("uniform:scale=0.8..1.25")
+    fs = np.array([draw(spec, 2, i).density_scale for i in range(400)])
+    assert np.all((fs >= 0.8) & (fs <= 1.25))
+    # log-uniform: the median is the geometric centre 1.0; 400 draws put the sample median
+    # within about 2 / sqrt(400) = 0.1 of the range's log width (0.45) of it
+    assert abs(np.log(np.median(fs))) < 0.1 * np.log(1.25 / 0.8)
+    assert [draw(spec, 2, i).density_scale for i in range(5)] == \
+        [draw(builtin, 2, i).density_scale for i in range(5)]
+    assert draw(spec, 2, 5).noise_seed == draw(plain, 2, 5).noise_seed
+    assert np.isnan(draw(plain, 2, 5).density_scale)
+    assert draw(both, 2, 5).density_scale == 1.2
+    for bad, match in ((f"gram:{path},scale=0", "scale low"),
+                       (f"gram:{path},scale=2..1", "low > high"),
+                       (f"gram:{path},scale=x", "not a number")):
+        with pytest.raises(ConfigError, match=match):
+            parse_dispersions(bad)
+
+
+@pytest.mark.parametrize("name", ["LAT20N.txt.gz", "cpeg-montecarlo-rpscale1.tar.gz"])
+def test_real_profiles_with_a_column_factor_keep_their_temperature(name, marsgram_dir):
+    plain = parse_dispersions(f"gram:{marsgram_dir / name},rpscale=2")
+    scaled = parse_dispersions(f"gram:{marsgram_dir / name},rpscale=2,scale=0.8..0.9")
+    for i in (0, 7):
+        p = draw(scaled, 2, i)
+        a = truth_table(draw(plain, 2, i), plain, 0.0, 0.0)
+        b = truth_table(p, scaled, 0.0, 0.0)
+        assert 0.8 <= p.density_scale <= 0.9
+        # density and pressure of every altitude times the one factor (exact but for the
+        # product's rounding), the temperature and so P02 / (rho V^2) unchanged
+        np.testing.assert_allclose(b.density, p.density_scale * a.density, rtol=1e-15)
+        np.testing.assert_allclose(b.pressure, p.density_scale * a.pressure, rtol=1e-15)
+        np.testing.assert_array_equal(b.temperature, a.temperature)
+    # what --gamma0 auto trims on: the file's mean profile times the range's geometric centre
+    np.testing.assert_allclose(nominal_truth(scaled.name).density,
+                               np.sqrt(0.8 * 0.9) * nominal_truth(plain.name).density,
+                               rtol=1e-15)

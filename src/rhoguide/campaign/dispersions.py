@@ -43,6 +43,12 @@ Spec strings (what ``--dispersions`` and :attr:`CampaignConfig.dispersions` take
     perturbation scale 1) and re-applied at scale K in [0, 2] (pressure scaled with density,
     temperature kept). A stress test at perturbation scales the file was not made with; it
     needs a file with a mean profile (every MarsGRAM LAT and CPEG file has one).
+``gram:PATH,scale=LO..HI`` (with or without ``rpscale=K``)
+    the same profiles with the density and pressure of the whole column times a log-uniform
+    factor drawn per case (a single number fixes it; in [0.1, 10]), the temperature kept:
+    another surface pressure, as another season gives (Mars' surface pressure swings by
+    about +-10-20 % over the year), on the file's own vertical structure. Unscaled specs draw
+    a NaN factor, as before.
 
 Every spec draws the same variates in the same order, so the noise seed of case *i* does not
 depend on the spec.
@@ -137,6 +143,7 @@ class DispersionSpec:
                 raise ConfigError("dispersions gram:PATH needs a path")
             if math.isfinite(self.rpscale):
                 check_range("dispersions gram rpscale", self.rpscale, *_RPSCALE_LIMITS)
+            self._check_scale()
             return
         if self.kind != "uniform":
             raise ConfigError(f"dispersion kind must be 'uniform', 'gram' or 'mix', got "
@@ -150,17 +157,20 @@ class DispersionSpec:
             if lo > hi:
                 raise ConfigError(f"dispersions {field} range {lo}..{hi} has low > high")
         check_range("dispersions rpscale", self.rpscale, *_RPSCALE_LIMITS)
-        check_range("dispersions scale low", self.scale[0], *_SCALE_LIMITS)
-        check_range("dispersions scale high", self.scale[1], *_SCALE_LIMITS)
-        if self.scale[0] > self.scale[1]:
-            raise ConfigError(f"dispersions scale range {self.scale[0]}..{self.scale[1]} has "
-                              "low > high")
+        self._check_scale()
         check_range("dispersions thermal low", self.thermal[0], *_THERMAL_LIMITS)
         check_range("dispersions thermal high", self.thermal[1], *_THERMAL_LIMITS)
         if self.thermal[0] > self.thermal[1]:
             raise ConfigError(f"dispersions thermal range {self.thermal[0]}..{self.thermal[1]} "
                               "has low > high")
         check_range("dispersions thermal_sd", self.thermal_sd, 0.0, 0.3)
+
+    def _check_scale(self) -> None:
+        check_range("dispersions scale low", self.scale[0], *_SCALE_LIMITS)
+        check_range("dispersions scale high", self.scale[1], *_SCALE_LIMITS)
+        if self.scale[0] > self.scale[1]:
+            raise ConfigError(f"dispersions scale range {self.scale[0]}..{self.scale[1]} has "
+                              "low > high")
 
     @property
     def thermal_active(self) -> bool:
@@ -212,15 +222,22 @@ class DispersionSpec:
                    "mix:" + "|".join(c.name for c in comps), components=comps)
 
     @classmethod
-    def gram(cls, path: str, rpscale: float | None = None) -> DispersionSpec:
+    def gram(cls, path: str, rpscale: float | None = None,
+             scale: tuple[float, float] | float = (1.0, 1.0)) -> DispersionSpec:
         """Case i flies profile i of ``load_marsgram(path)``; with ``rpscale`` its random
-        perturbation re-scaled to that perturbation scale (:func:`rescale_perturbation`)."""
-        if rpscale is None:
-            return cls("gram", (math.nan, math.nan), (math.nan, math.nan), math.nan, str(path),
-                       f"gram:{path}")
-        check_range("dispersions gram rpscale", float(rpscale), *_RPSCALE_LIMITS)
-        return cls("gram", (math.nan, math.nan), (math.nan, math.nan), float(rpscale),
-                   str(path), f"gram:{path},rpscale={float(rpscale):g}")
+        perturbation re-scaled to that perturbation scale (:func:`rescale_perturbation`);
+        with ``scale`` its whole column's density and pressure times a log-uniform factor
+        drawn per case (:func:`scale_column`: another surface pressure, as another season
+        gives, with the file's temperatures)."""
+        f = _as_range(scale)
+        name = f"gram:{path}"
+        if rpscale is not None:
+            check_range("dispersions gram rpscale", float(rpscale), *_RPSCALE_LIMITS)
+            name += f",rpscale={float(rpscale):g}"
+        if f != (1.0, 1.0):
+            name += f",scale={_fmt(f)}"
+        return cls("gram", (math.nan, math.nan), (math.nan, math.nan),
+                   math.nan if rpscale is None else float(rpscale), str(path), name, f)
 
 
 def _as_range(value: tuple[float, float] | float) -> tuple[float, float]:
@@ -232,6 +249,23 @@ def _as_range(value: tuple[float, float] | float) -> tuple[float, float]:
 
 def _fmt(r: tuple[float, float]) -> str:
     return f"{r[0]:g}" if r[0] == r[1] else f"{r[0]:g}..{r[1]:g}"
+
+
+#: Options a ``gram:PATH`` spec may end with, in the order of its canonical name.
+_GRAM_OPTIONS: tuple[str, ...] = ("rpscale", "scale")
+
+
+def _gram_options(body: str) -> tuple[str, dict[str, str]]:
+    """Split ``PATH[,rpscale=K][,scale=LO..HI]`` (options in any order, each at most once)
+    into the path and the options' raw values."""
+    path, opts = body, {}
+    while True:
+        head, sep, tail = path.rpartition(",")
+        key, eq, value = tail.partition("=")
+        if not (sep and eq and key.strip() in _GRAM_OPTIONS and key.strip() not in opts):
+            return path, opts
+        opts[key.strip()] = value.strip()
+        path = head
 
 
 def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
@@ -250,15 +284,23 @@ def parse_dispersions(text: str | DispersionSpec) -> DispersionSpec:
                               "mix:SPEC1|SPEC2|...")
         return DispersionSpec.mix([parse_dispersions(p) for p in parts])
     if s.startswith("gram:"):
-        path, sep, value = s[len("gram:"):].rpartition(",rpscale=")
-        if not sep:
-            return DispersionSpec.gram(s[len("gram:"):])
-        try:
-            k = float(value)
-        except ValueError:
-            raise ConfigError(f"dispersions = {s!r}: rpscale value {value!r} is not a number"
-                              ) from None
-        return DispersionSpec.gram(path, rpscale=k)
+        path, opts = _gram_options(s[len("gram:"):])
+        rpscale = None
+        if "rpscale" in opts:
+            try:
+                rpscale = float(opts["rpscale"])
+            except ValueError:
+                raise ConfigError(f"dispersions = {s!r}: rpscale value {opts['rpscale']!r} is "
+                                  "not a number") from None
+        scale: tuple[float, float] = (1.0, 1.0)
+        if "scale" in opts:
+            try:
+                lo, _, hi = opts["scale"].partition("..")
+                scale = (float(lo), float(hi or lo))
+            except ValueError:
+                raise ConfigError(f"dispersions = {s!r}: scale value {opts['scale']!r} is not "
+                                  "a number or a range LO..HI") from None
+        return DispersionSpec.gram(path, rpscale=rpscale, scale=scale)
     if s.startswith("uniform:") or s == "uniform":
         kwargs: dict[str, tuple[float, float] | float] = {}
         body = s[len("uniform:"):] if ":" in s else ""
@@ -304,7 +346,8 @@ class CaseParams:
         rpscale: density perturbation scale [-] (NaN for gram, K for gram:PATH,rpscale=K).
         profile_index: MarsGRAM profile flown (``gram:PATH``), else -1.
         noise_seed: seed of the case's measurement noise stream.
-        density_scale: factor on the profile's density and pressure [-] (NaN for gram).
+        density_scale: factor on the profile's density and pressure [-] (NaN for a gram spec
+            without ``scale=``).
         thermal_offset: relative mean-temperature offset [-] (NaN for gram).
         thermal_sd: standard deviation of the thermal structure [-] (NaN for gram).
         thermal_seed: seed of the thermal structure (-1 for gram).
@@ -361,12 +404,13 @@ def draw(spec: DispersionSpec, campaign_seed: int, case_index: int,
 def _draw_values(spec: DispersionSpec, case_index: int, profile: int, u_dust: float,
                  u_wave: float, atmosphere_seed: int, noise_seed: int, u_scale: float,
                  u_thermal: float, thermal_seed: int) -> CaseParams:
-    if spec.kind == "gram":
+    lo, hi = np.log(spec.scale[0]), np.log(spec.scale[1])
+    if spec.kind == "gram":  # the column factor only where one is asked for (else NaN)
+        f = float(np.exp(lo + (hi - lo) * u_scale)) if spec.scale != (1.0, 1.0) else math.nan
         return CaseParams(int(case_index), math.nan, math.nan, -1, float(spec.rpscale),
-                          int(profile), noise_seed, math.nan, math.nan, math.nan, -1)
+                          int(profile), noise_seed, f, math.nan, math.nan, -1)
     dust = spec.dust[0] + (spec.dust[1] - spec.dust[0]) * float(u_dust)
     wave = spec.wave_offset[0] + (spec.wave_offset[1] - spec.wave_offset[0]) * float(u_wave)
-    lo, hi = np.log(spec.scale[0]), np.log(spec.scale[1])
     t_lo, t_hi = spec.thermal
     return CaseParams(int(case_index), float(dust), float(wave), atmosphere_seed,
                       float(spec.rpscale), -1, noise_seed, float(np.exp(lo + (hi - lo) * u_scale)),
@@ -388,9 +432,11 @@ def _gram_profiles(path: str):  # noqa: ANN202 - MarsGramProfiles, imported lazi
 
 
 def source_tag(source: str) -> str:
-    """A short, file-system-safe tag of a dispersion source. For ``gram:PATH[,rpscale=K]`` the
-    file or folder name without its extensions, ``_rpK`` appended for a re-scaled perturbation
-    (``LAT00N``, ``LAT00N_rp2``, ``cpeg-montecarlo-rpscale1``); for any other spec its name
+    """A short, file-system-safe tag of a dispersion source. For
+    ``gram:PATH[,rpscale=K][,scale=F]`` the file or folder name without its extensions,
+    ``_rpK`` appended for a re-scaled perturbation and ``_scF`` for a column factor
+    (``LAT00N``, ``LAT00N_rp2``, ``LAT00N_sc0.8..0.9``, ``cpeg-montecarlo-rpscale1``); for any
+    other spec its name
     with every character outside ``A-Za-z0-9._=-`` replaced by ``_``
     (``uniform_dust=0.1..3,wave=...`` -> ``uniform_dust=0.1..3_wave=...``)."""
     import re
@@ -398,11 +444,15 @@ def source_tag(source: str) -> str:
 
     if not source.startswith("gram:"):
         return re.sub(r"[^A-Za-z0-9._=-]", "_", parse_dispersions(source).name)
-    path, sep, k = source.removeprefix("gram:").rpartition(",rpscale=")
-    name = Path(path if sep else k).name
+    path, opts = _gram_options(source.removeprefix("gram:"))
+    name = Path(path).name
     for ext in (".txt.gz", ".tar.gz", ".txt", ".tgz", ".tar"):
         name = name.removesuffix(ext)
-    return f"{name}_rp{k}" if sep else name
+    if "rpscale" in opts:
+        name += f"_rp{opts['rpscale']}"
+    if "scale" in opts:
+        name += f"_sc{opts['scale']}"
+    return re.sub(r"[^A-Za-z0-9._=-]", "_", name)
 
 
 def gram_profile_count(spec: DispersionSpec) -> int:
@@ -476,8 +526,10 @@ def truth_table(params: CaseParams, spec: DispersionSpec, latitude: float, longi
             )
         table = profiles[params.profile_index]
         if math.isfinite(spec.rpscale):
-            return rescale_perturbation(table, spec.rpscale, f"{spec.gram_path} profile "
-                                        f"{params.profile_index}")
+            table = rescale_perturbation(table, spec.rpscale, f"{spec.gram_path} profile "
+                                         f"{params.profile_index}")
+        if math.isfinite(params.density_scale) and params.density_scale != 1.0:
+            table = scale_column(table, params.density_scale)
         return table
     from rhoguide.atmosphere import MarsAtmosphere
 

@@ -58,7 +58,7 @@ _PARAM_ATTRS = {
     "rpscale": ("1", "perturbation scale drawn"),
     "profile_index": ("1", "MarsGRAM profile flown (-1: none)"),
     "noise_seed": ("1", "seed of the measurement-noise stream"),
-    "density_scale": ("1", "factor on the built-in model's density and pressure"),
+    "density_scale": ("1", "factor on the truth column's density and pressure"),
     "thermal_offset": ("1", "relative mean-temperature offset drawn"),
     "thermal_sd": ("1", "standard deviation of the thermal structure"),
     "thermal_seed": ("1", "seed of the thermal structure"),

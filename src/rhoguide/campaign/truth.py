@@ -33,7 +33,8 @@ def nominal_truth(dispersions: str = "paper", mission: Any = None) -> Atmosphere
     theirs (:func:`truth_site`): the centre of each uniform range (dust, wave offset, thermal
     offset; the geometric centre of the log-uniform density factor) with no random
     perturbation and no random thermal structure;
-    for ``gram:PATH`` the mean profile (DENSAV/Denkgm3) of profile 0. What ``--gamma0 auto``
+    for ``gram:PATH`` the mean profile (DENSAV/Denkgm3) of profile 0, times the centre of
+    a ``scale=`` factor. What ``--gamma0 auto``
     trims against."""
     from rhoguide.atmosphere import MarsAtmosphere, load_marsgram
     from rhoguide.atmosphere.base import AtmosphereTable as Table
@@ -45,7 +46,9 @@ def nominal_truth(dispersions: str = "paper", mission: Any = None) -> Atmosphere
     if spec.kind == "gram":
         t = load_marsgram(spec.gram_path)[0]
         mean = t.mean_density if t.mean_density is not None else t.density
-        return Table(t.grid, np.asarray(mean), t.pressure, t.temperature, t.sound_speed)
+        table = Table(t.grid, np.asarray(mean), t.pressure, t.temperature, t.sound_speed)
+        f = float(np.sqrt(spec.scale[0] * spec.scale[1]))  # the log-uniform factor's centre
+        return table if f == 1.0 else scale_column(table, f)
     lat, lon = truth_site(mission if mission is not None else Mission())
     table = MarsAtmosphere(
         dust=float(np.mean(spec.dust)), wave_offset=float(np.mean(spec.wave_offset)),

@@ -46,7 +46,7 @@ def _default_out(estimator: str, dispersions: str, seed: int, noise: bool) -> Pa
 def campaign(
     estimator: Annotated[str, typer.Option(help="estimator: exponential | fading-memory | ideal | oracle | lstm | ekf, an installed plug-in, or FILE.py:CLASS / MODULE:CLASS")],  # noqa: E501
     cases: Annotated[int, typer.Option(help="number of cases (>= 1)")],
-    dispersions: Annotated[str | None, typer.Option(help="truth atmosphere: paper | clear | gram:PATH[,rpscale=K] | uniform:dust=LO..HI,wave=LO..HI,rpscale=X | mix:A|B (default: the --config file's [atmosphere] dispersions, else paper)")] = None,  # noqa: E501
+    dispersions: Annotated[str | None, typer.Option(help="truth atmosphere: paper | clear | gram:PATH[,rpscale=K][,scale=LO..HI] | uniform:dust=LO..HI,wave=LO..HI,rpscale=X | mix:A|B (default: the --config file's [atmosphere] dispersions, else paper)")] = None,  # noqa: E501
     gamma0: Annotated[str | None, typer.Option(help="entry flight-path angle (deg), or 'auto' (trim on the preset's nominal atmosphere); default: the mission's")] = None,  # noqa: E501
     seed: Annotated[int, typer.Option(help="campaign seed (>= 0): case i draws from (seed, i)")] = 0,  # noqa: E501
     lateral: Annotated[Lateral | None, typer.Option(help="guidance lateral channel (default: the --config file's, else deadband, the paper's); recorded in config.json")] = None,  # noqa: E501

@@ -14,7 +14,7 @@ from rhoguide.cli._common import Lateral, emit_json, friendly_errors
 @app.command()
 @friendly_errors
 def generalize(
-    sources: Annotated[list[str], typer.Option("--sources", help="gram:PATH[,rpscale=K] of a real MarsGRAM source the model did not train on, optionally at another perturbation scale, or a built-in stress set uniform:... (needs --cases); repeat the option for several")],  # noqa: E501
+    sources: Annotated[list[str], typer.Option("--sources", help="gram:PATH[,rpscale=K][,scale=LO..HI] of a real MarsGRAM source the model did not train on, optionally at another perturbation scale or with its whole column scaled (another surface pressure), or a built-in stress set uniform:... (needs --cases); repeat the option for several")],  # noqa: E501
     model: Annotated[Path | None, typer.Option(help="LSTM checkpoint (default: the shipped model)")] = None,  # noqa: E501
     estimator: Annotated[str, typer.Option(help="estimator under test")] = "lstm",
     cases: Annotated[int | None, typer.Option(help="cases per source (default: every profile)")] = None,  # noqa: E501
