@@ -436,8 +436,7 @@ def source_tag(source: str) -> str:
     ``gram:PATH[,rpscale=K][,scale=F]`` the file or folder name without its extensions,
     ``_rpK`` appended for a re-scaled perturbation and ``_scF`` for a column factor
     (``LAT00N``, ``LAT00N_rp2``, ``LAT00N_sc0.8..0.9``, ``cpeg-montecarlo-rpscale1``); for any
-    other spec its name
-    with every character outside ``A-Za-z0-9._=-`` replaced by ``_``
+    other spec its name with every character outside ``A-Za-z0-9._=-`` replaced by ``_``
     (``uniform_dust=0.1..3,wave=...`` -> ``uniform_dust=0.1..3_wave=...``)."""
     import re
     from pathlib import Path
@@ -452,7 +451,7 @@ def source_tag(source: str) -> str:
         name += f"_rp{opts['rpscale']}"
     if "scale" in opts:
         name += f"_sc{opts['scale']}"
-    return re.sub(r"[^A-Za-z0-9._=-]", "_", name)
+    return name
 
 
 def gram_profile_count(spec: DispersionSpec) -> int:
