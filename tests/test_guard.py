@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import xarray as xr
 
 from rhoguide.atmosphere.base import AtmosphereTable
 from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
@@ -160,15 +161,18 @@ def test_generalize_on_two_small_sources(tmp_path):
     from rhoguide.cli import app
 
     args = ["generalize", "--cases", "4", "--out", str(tmp_path), "--json"]
-    # the second source at twice its file's perturbation scale (gram:PATH,rpscale=K)
-    for f in ("LAT20N.txt.gz", "LAT60N.txt.gz,rpscale=2"):
+    # the second source at twice its file's perturbation scale and with its whole column
+    # 10 % thinner (gram:PATH,rpscale=K,scale=F)
+    for f in ("LAT20N.txt.gz", "LAT60N.txt.gz,rpscale=2,scale=0.9"):
         args += ["--sources", f"gram:{SHARED / f}"]
     r = CliRunner().invoke(app, args)
     assert r.exit_code == 0, r.output
     result = json.loads(r.output.strip().splitlines()[-1])
-    assert [s["source"] for s in result["sources"]] == ["LAT20N", "LAT60N_rp2"]
-    cfg = json.loads((tmp_path / "LAT60N_rp2" / "lstm" / "config.json").read_text())
-    assert cfg["dispersions"].endswith("LAT60N.txt.gz,rpscale=2")
+    assert [s["source"] for s in result["sources"]] == ["LAT20N", "LAT60N_rp2_sc0.9"]
+    cfg = json.loads((tmp_path / "LAT60N_rp2_sc0.9" / "lstm" / "config.json").read_text())
+    assert cfg["dispersions"].endswith("LAT60N.txt.gz,rpscale=2,scale=0.9")
+    ds = xr.open_dataset(tmp_path / "LAT60N_rp2_sc0.9" / "oracle" / "cases.nc")
+    np.testing.assert_array_equal(ds.density_scale.values, 0.9)
     for s in result["sources"]:
         rows = s["estimators"]
         assert set(rows) == {"lstm", "fading-memory", "oracle"} and s["cases"] == 4
