@@ -130,6 +130,54 @@ def test_bias_correction_on_a_thinner_whole_column():
     assert miss_fixed.mean() < miss_default.mean() < 0.75 * miss_plain.mean()
 
 
+def test_significant_bias_gain_ramps_with_the_bias_in_sd_of_its_altitude():
+    """``bias_gain_significant``: the gain goes from ``bias_gain`` at z0 to it at z1, z the
+    bias in units of its training-distribution sd at the altitude of the last check."""
+    from rhoguide.estimators.base import OnboardDensity
+    from rhoguide.estimators.guard import BIAS_SD, BIAS_SD_ALTITUDE_M
+
+    g = DensityGuard(GuardConfig(bias_gain=0.25, bias_gain_significant=0.75,
+                                 bias_z=(2.5, 4.0)))
+    g.reset(4, None)
+    sd_low, sd_top = BIAS_SD[0], BIAS_SD[-1]
+    # at 7.5 km (the lowest band centre): z = 1.5 (the base gain), 3.0 (a third of the way),
+    # 6 (the significant gain); no check yet (NaN altitude): the top band's sd
+    g.altitude[:] = [BIAS_SD_ALTITUDE_M[0]] * 3 + [np.nan]
+    g.bias[:] = [1.5 * sd_low, 3.0 * sd_low, -6.0 * sd_low, 3.0 * sd_top]
+    z = np.array([1.5, 3.0, 6.0, 3.0])
+    gain = 0.25 + 0.5 * np.clip((z - 2.5) / 1.5, 0.0, 1.0)
+    log_rho = np.zeros((4, 5))
+    ones = np.ones(4)
+    od = g.select(OnboardDensity(log_rho, ones, ones), OnboardDensity(log_rho, ones, ones))
+    np.testing.assert_allclose(od.log_density[:, 0], -gain * g.bias, rtol=1e-12)
+    # the option is off by default, and a JSON list is read as the (z0, z1) pair
+    assert GuardConfig().bias_gain_significant == 0.0
+    assert GuardConfig(bias_z=[2, 3]).bias_z == (2.0, 3.0)  # type: ignore[arg-type]
+    for bad in ((3.0, 2.0), (-1.0, 2.0), (1.0,), "ab"):
+        with pytest.raises(ConfigError, match="guard.bias_z"):
+            GuardConfig(bias_z=bad)  # type: ignore[arg-type]
+
+
+def test_significant_bias_gain_on_a_thinner_column_and_in_distribution():
+    """On the 0.8x column of the test above the significant gain lands closer than the
+    default; on the paper's own draws its gate stays shut and the flights are the
+    default's."""
+    v, g = Vehicle(), GuidanceConfig()
+    opts = {"bias_gain_significant": 0.75}
+    mission, tabs = _draws(8, 0.8)
+    thin = simulate(mission, v, g, tabs, make_estimator("lstm", guard=opts)).miss
+    default = simulate(mission, v, g, tabs, make_estimator("lstm")).miss
+    # measured on these 8 draws: 0.71 km against 1.09 with the default (0.48 at a uniform
+    # gain of 0.5, 1.91 uncorrected); 0.75x leaves 0.1 km for another BLAS's last bits
+    assert thin.mean() < 0.75 * default.mean()
+    mission, tabs = _draws(8, 1.0)
+    paper = simulate(mission, v, g, tabs, make_estimator("lstm", guard=opts)).miss
+    # the bias on the paper's draws stays under 2.5 sd of its altitude on every step of
+    # these 8 cases, so the gain is the default's exactly
+    np.testing.assert_array_equal(paper, simulate(mission, v, g, tabs,
+                                                  make_estimator("lstm")).miss)
+
+
 def test_guarded_estimator_wraps_any_estimator():
     # the exponential model is 2-20x off the built-in atmosphere: guarded, it flies the filter
     mission, tabs = _draws(3, 1.0)
@@ -146,7 +194,8 @@ def test_guarded_estimator_wraps_any_estimator():
 @pytest.mark.parametrize("field,value", [("consistency", 0.0), ("forecast", 9.0), ("lag", 0),
                                          ("recover", 0), ("skill_weight", 2.0),
                                          ("bias_gain", 3.0), ("bias_weight", 0.0),
-                                         ("bias_deadzone", -0.1)])
+                                         ("bias_deadzone", -0.1),
+                                         ("bias_gain_significant", 2.5)])
 def test_bad_guard_settings_name_the_field(field, value):
     with pytest.raises(ConfigError, match=f"guard.{field}"):
         GuardConfig(**{field: value})

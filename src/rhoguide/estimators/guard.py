@@ -44,7 +44,7 @@ import numpy as np
 
 from rhoguide.atmosphere.base import ONBOARD_GRID
 from rhoguide.constants import ACTIVATION_LOAD, R_MARS
-from rhoguide.errors import check_range
+from rhoguide.errors import ConfigError, check_range
 from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
 from rhoguide.frames import cartesian_velocity
 
@@ -76,6 +76,14 @@ class GuardConfig:
             MarsGRAM source afterwards).
         bias_weight: weight of each new signed residual in b, [0.001, 1].
         bias_deadzone: |b| below which nothing is corrected (ln), [0, 5].
+        bias_gain_significant: the gain once b is significant for the altitude, [0, 2]: with
+            z = |b| / ``BIAS_SD``(h) (h the altitude of the last check), the gain is
+            ``bias_gain`` for z <= ``bias_z[0]``, this for z >= ``bias_z[1]`` and linear in
+            between. 0 (default): ``bias_gain`` whatever z. On the training distribution b
+            shrinks with altitude (sd 0.10 at 40-45 km, 0.034 at 5-10 km) while under a
+            whole-column offset it stays at 0.15-0.2, so low down an offset stands out
+            (``docs/robustness.md`` s.7, "A gain for a significant bias").
+        bias_z: (z0, z1) of ``bias_gain_significant``, 0 <= z0 < z1 <= 50.
     """
 
     consistency: float = 0.35
@@ -88,8 +96,19 @@ class GuardConfig:
     bias_gain: float = 0.25
     bias_weight: float = 0.2
     bias_deadzone: float = 0.0
+    bias_gain_significant: float = 0.0
+    bias_z: tuple[float, float] = (2.5, 4.0)
 
     def __post_init__(self) -> None:
+        check_range("guard.bias_gain_significant", self.bias_gain_significant, 0.0, 2.0)
+        try:
+            z0, z1 = (float(v) for v in self.bias_z)
+        except (TypeError, ValueError):
+            raise ConfigError(f"guard.bias_z = {self.bias_z!r}: expected two numbers "
+                              "(z0, z1)") from None
+        if not 0.0 <= z0 < z1 <= 50.0:
+            raise ConfigError(f"guard.bias_z = {self.bias_z!r}: needs 0 <= z0 < z1 <= 50")
+        object.__setattr__(self, "bias_z", (z0, z1))  # a JSON list -> the tuple
         check_range("guard.bias_gain", self.bias_gain, 0.0, 2.0)
         check_range("guard.bias_weight", self.bias_weight, 1e-3, 1.0)
         check_range("guard.bias_deadzone", self.bias_deadzone, 0.0, 5.0)
@@ -150,6 +169,7 @@ class DensityGuard:
         # EWMA of the primary's signed forecast residual at lead ``lag`` (ln, + = too dense)
         self.bias = np.zeros(n)
         self.max_bias = np.zeros(n)
+        self.altitude = np.full(n, np.nan)  # at the last check [m]
         # ring buffer of the last 2 lag effective profiles (primary, fallback) on a 2 km grid
         self._ring = np.zeros((2 * self.config.lag, 2, n, _SNAP_ALT.size), dtype=np.float32)
         self._age = np.zeros(n, dtype=np.int64)  # steps recorded per case
@@ -169,6 +189,7 @@ class DensityGuard:
         mo = m[on]
         drag, _ = sensed_drag_lift(mo)
         h = mo[:, 0] - R_MARS
+        self.altitude[on] = h
         with np.errstate(divide="ignore", invalid="ignore"):
             ln_meas = np.log(self.k_drag * drag / mo[:, 3] ** 2)
         # ln of the density each estimator's drag sees, ln rho + ln(drag_scale): the primary at
@@ -228,10 +249,19 @@ class DensityGuard:
 
     def select(self, primary: OnboardDensity, fallback: OnboardDensity) -> OnboardDensity:
         """The primary's density for the cases that pass, the fallback's for the others."""
-        g = self.config.bias_gain
-        if g > 0.0 and self.bias.size == primary.log_density.shape[0]:
-            d = self.config.bias_deadzone
-            shift = g * np.sign(self.bias) * np.maximum(np.abs(self.bias) - d, 0.0)
+        c = self.config
+        g: float | np.ndarray = c.bias_gain
+        gs = c.bias_gain_significant
+        if (g > 0.0 or gs > 0.0) and self.bias.size == primary.log_density.shape[0]:
+            if gs > 0.0:
+                z0, z1 = c.bias_z
+                # no check yet (NaN altitude): the top band's sd, and b is 0 there anyway
+                sd = np.interp(np.nan_to_num(self.altitude, nan=np.inf), BIAS_SD_ALTITUDE_M,
+                               BIAS_SD)
+                w = np.clip((np.abs(self.bias) / sd - z0) / (z1 - z0), 0.0, 1.0)
+                g = c.bias_gain + (gs - c.bias_gain) * w
+            shift = g * np.sign(self.bias) * np.maximum(np.abs(self.bias) - c.bias_deadzone,
+                                                        0.0)
             primary = OnboardDensity(primary.log_density - shift[:, None],
                                      primary.lift_scale, primary.drag_scale, grid=primary.grid)
         if not self.fallback.any():
@@ -257,6 +287,14 @@ class DensityGuard:
         }
 
 
+#: Standard deviation of the bias state b (bias_weight 0.2) over the checked steps of the
+#: training distribution, per 5 km altitude band (``BIAS_SD_ALTITUDE_M``, the band centres;
+#: linear in between, held beyond the ends): the shipped lstm on 400 paper-dispersion cases,
+#: seed 11 (no comparison uses it), noiseless and with Table 4 noise alike to the digits
+#: given (``scripts/calibrate_guard.py --bias-profile``). Above 45 km b has barely started
+#: (the first forecasts fall due there); the 40-45 km value is held.
+BIAS_SD_ALTITUDE_M = np.array([7.5, 12.5, 17.5, 22.5, 27.5, 32.5, 37.5, 42.5]) * 1e3
+BIAS_SD = np.array([0.034, 0.041, 0.050, 0.058, 0.067, 0.075, 0.092, 0.104])
 #: Forecast checks at both leads before the skill comparison may switch a case.
 _MIN_SCORED = 3
 #: Forecast snapshots keep every 4th node of ``ONBOARD_GRID`` (2 km): 0..160 km.
