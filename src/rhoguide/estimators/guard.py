@@ -19,7 +19,9 @@ the same sign step after step while every residual stays inside its tolerance. T
 primary's profile is shifted by a quarter of that bias (``GuardConfig.bias_gain`` = 0.25,
 chosen on the built-in model's stress sets: it cuts the cases lost to the filter under a
 whole-column offset by half and keeps the mean on the paper's dispersions; a cold column whose
-deviation vanishes toward the ground pays for it, ``docs/robustness.md`` s.7).
+deviation vanishes toward the ground pays for it, ``docs/robustness.md`` s.7). Opt-in,
+``bias_gain_significant`` raises the gain where the bias stands out against its spread on the
+training distribution at the current altitude (``BIAS_SD``), which shrinks toward the ground.
 
 A third check compares forecast skill: the exponentially weighted mean |r_f| of the primary and
 of the fallback at leads of ``lag`` and ``2 lag`` steps; the primary yields where the fallback
