@@ -116,8 +116,9 @@ def test_bias_correction_on_a_thinner_whole_column():
     miss_plain = simulate(mission, v, g, tabs, plain).miss
     fixed = make_estimator("lstm", guard={"bias_gain": 0.5})
     miss_fixed = simulate(mission, v, g, tabs, fixed).miss
-    # the default corrects a quarter of the bias (GuardConfig.bias_gain = 0.25)
-    miss_default = simulate(mission, v, g, tabs, make_estimator("lstm")).miss
+    # a quarter of the bias (GuardConfig.bias_gain = 0.25), without the significant gain
+    miss_default = simulate(mission, v, g, tabs, make_estimator(
+        "lstm", guard={"bias_gain_significant": 0.0})).miss
     # the bias is recorded whether or not it is applied: on these draws its largest size is
     # 0.14-0.27 in every case, against a median of 0.12 on the paper's dispersions
     assert (plain.diagnostics()["guard_max_bias"] > 0.1).all()
@@ -137,7 +138,7 @@ def test_significant_bias_gain_ramps_with_the_bias_in_sd_of_its_altitude():
     from rhoguide.estimators.guard import BIAS_SD, BIAS_SD_ALTITUDE_M
 
     g = DensityGuard(GuardConfig(bias_gain=0.25, bias_gain_significant=0.75,
-                                 bias_z=(2.5, 4.0)))
+                                 bias_z=(2.5, 4.0), bias_skill=None))
     g.reset(4, None)
     sd_low, sd_top = BIAS_SD[0], BIAS_SD[-1]
     # at 7.5 km (the lowest band centre): z = 1.5 (the base gain), 3.0 (a third of the way),
@@ -150,32 +151,72 @@ def test_significant_bias_gain_ramps_with_the_bias_in_sd_of_its_altitude():
     ones = np.ones(4)
     od = g.select(OnboardDensity(log_rho, ones, ones), OnboardDensity(log_rho, ones, ones))
     np.testing.assert_allclose(od.log_density[:, 0], -gain * g.bias, rtol=1e-12)
-    # the option is off by default, and a JSON list is read as the (z0, z1) pair
-    assert GuardConfig().bias_gain_significant == 0.0
+    # the defaults (docs/robustness.md s.7), and a JSON list is read as the (z0, z1) pair
+    assert GuardConfig().bias_gain_significant == 0.75
+    assert GuardConfig().bias_skill == (-0.05, 0.05)
     assert GuardConfig(bias_z=[2, 3]).bias_z == (2.0, 3.0)  # type: ignore[arg-type]
     for bad in ((3.0, 2.0), (-1.0, 2.0), (1.0,), "ab"):
         with pytest.raises(ConfigError, match="guard.bias_z"):
             GuardConfig(bias_z=bad)  # type: ignore[arg-type]
+    assert GuardConfig(bias_skill=[-0.1, 0]).bias_skill == (-0.1, 0.0)  # type: ignore[arg-type]
+    for bad in ((0.1, -0.1), (-6.0, 0.0), (1.0,), "ab"):
+        with pytest.raises(ConfigError, match="guard.bias_skill"):
+            GuardConfig(bias_skill=bad)  # type: ignore[arg-type]
+    # bias_gain 0 turns the correction off, the significant gain included
+    off = DensityGuard(GuardConfig(bias_gain=0.0))
+    off.reset(4, None)
+    off.altitude[:] = BIAS_SD_ALTITUDE_M[0]
+    off.bias[:] = 10.0 * sd_low
+    assert off.select(OnboardDensity(log_rho, ones, ones),
+                      OnboardDensity(log_rho, ones, ones)).log_density is log_rho
+
+
+def test_skill_gate_weights_the_significant_gain_by_the_fallbacks_relative_skill():
+    """``bias_skill`` (s0, s1): the significant gain is weighted by clip((d - s0) / (s1 - s0),
+    0, 1), d = skill(primary) - skill(fallback) at lead ``lag``, and by 0 before the skill
+    comparison has scored ``_MIN_SCORED`` checks."""
+    from rhoguide.estimators.base import OnboardDensity
+    from rhoguide.estimators.guard import _MIN_SCORED, BIAS_SD, BIAS_SD_ALTITUDE_M
+
+    g = DensityGuard(GuardConfig(bias_gain=0.25, bias_gain_significant=0.75, bias_z=(2.5, 4.0),
+                                 bias_skill=(-0.05, 0.05)))
+    g.reset(5, None)
+    g.altitude[:] = BIAS_SD_ALTITUDE_M[0]
+    g.bias[:] = 6.0 * BIAS_SD[0]  # z = 6: fully significant
+    g.scored[:] = [_MIN_SCORED] * 4 + [_MIN_SCORED - 1]
+    # d = primary - fallback: the fallback much worse, 0.05 worse, as good, better; not ready
+    g.skill[0, 0] = 0.2
+    g.skill[0, 1] = [0.6, 0.25, 0.2, 0.1, 0.1]
+    ws = np.array([0.0, 0.0, 0.5, 1.0, 0.0])
+    gain = 0.25 + 0.5 * ws
+    log_rho = np.zeros((5, 5))
+    ones = np.ones(5)
+    od = g.select(OnboardDensity(log_rho, ones, ones), OnboardDensity(log_rho, ones, ones))
+    np.testing.assert_allclose(od.log_density[:, 0], -gain * g.bias, rtol=1e-12)
 
 
 def test_significant_bias_gain_on_a_thinner_column_and_in_distribution():
-    """On the 0.8x column of the test above the significant gain lands closer than the
-    default; on the paper's own draws its gate stays shut and the flights are the
-    default's."""
+    """On the 0.8x column of the test above the default's significant gain lands closer than
+    the base gain alone; on the paper's own draws its gates stay shut and the flights are
+    those of the base gain alone."""
     v, g = Vehicle(), GuidanceConfig()
-    opts = {"bias_gain_significant": 0.75}
+    base = {"bias_gain_significant": 0.0}
     mission, tabs = _draws(8, 0.8)
-    thin = simulate(mission, v, g, tabs, make_estimator("lstm", guard=opts)).miss
-    default = simulate(mission, v, g, tabs, make_estimator("lstm")).miss
-    # measured on these 8 draws: 0.71 km against 1.09 with the default (0.48 at a uniform
-    # gain of 0.5, 1.91 uncorrected); 0.75x leaves 0.1 km for another BLAS's last bits
-    assert thin.mean() < 0.75 * default.mean()
+    thin = simulate(mission, v, g, tabs, make_estimator("lstm")).miss
+    ungated = simulate(mission, v, g, tabs, make_estimator(
+        "lstm", guard={"bias_skill": None})).miss
+    quarter = simulate(mission, v, g, tabs, make_estimator("lstm", guard=base)).miss
+    # measured on these 8 draws: 0.78 km (0.71 without the skill gate) against 1.09 with the
+    # base gain alone (0.48 at a uniform gain of 0.5, 1.91 uncorrected); 0.8x leaves 0.09 km
+    # for another BLAS's last bits; the skill gate gives back some of the gain, not all
+    assert thin.mean() < 0.8 * quarter.mean()
+    assert thin.mean() < 1.2 * ungated.mean()
     mission, tabs = _draws(8, 1.0)
-    paper = simulate(mission, v, g, tabs, make_estimator("lstm", guard=opts)).miss
+    paper = simulate(mission, v, g, tabs, make_estimator("lstm")).miss
     # the bias on the paper's draws stays under 2.5 sd of its altitude on every step of
-    # these 8 cases, so the gain is the default's exactly
+    # these 8 cases, so the gain is the base gain's exactly
     np.testing.assert_array_equal(paper, simulate(mission, v, g, tabs,
-                                                  make_estimator("lstm")).miss)
+                                                  make_estimator("lstm", guard=base)).miss)
 
 
 def test_guarded_estimator_wraps_any_estimator():
@@ -192,6 +233,7 @@ def test_guarded_estimator_wraps_any_estimator():
 
 
 @pytest.mark.parametrize("field,value", [("consistency", 0.0), ("forecast", 9.0), ("lag", 0),
+                                         ("bias_skill", (0.0, 9.0)),
                                          ("recover", 0), ("skill_weight", 2.0),
                                          ("bias_gain", 3.0), ("bias_weight", 0.0),
                                          ("bias_deadzone", -0.1),

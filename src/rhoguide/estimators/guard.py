@@ -19,9 +19,12 @@ the same sign step after step while every residual stays inside its tolerance. T
 primary's profile is shifted by a quarter of that bias (``GuardConfig.bias_gain`` = 0.25,
 chosen on the built-in model's stress sets: it cuts the cases lost to the filter under a
 whole-column offset by half and keeps the mean on the paper's dispersions; a cold column whose
-deviation vanishes toward the ground pays for it, ``docs/robustness.md`` s.7). Opt-in,
-``bias_gain_significant`` raises the gain where the bias stands out against its spread on the
-training distribution at the current altitude (``BIAS_SD``), which shrinks toward the ground.
+deviation vanishes toward the ground pays for it, ``docs/robustness.md`` s.7), and by up to
+three quarters (``bias_gain_significant`` = 0.75) where the bias stands out against its
+spread on the training distribution at the current altitude (``BIAS_SD``, which shrinks
+toward the ground) *and* the fallback forecasts about as well as the primary
+(``bias_skill``): the fading-memory fallback holds the measured deviation below the vehicle,
+right under a whole-column offset and wrong where the deviation shrinks toward the ground.
 
 A third check compares forecast skill: the exponentially weighted mean |r_f| of the primary and
 of the fallback at leads of ``lag`` and ``2 lag`` steps; the primary yields where the fallback
@@ -70,8 +73,9 @@ class GuardConfig:
         bias_gain: bias correction, [0, 2]: the primary's profile is shifted by
             ``-bias_gain * sign(b) * max(|b| - bias_deadzone, 0)``, where b is the
             exponentially weighted mean of its *signed* forecast residual at lead ``lag``
-            (ln; + = it forecast the air too dense). 0 leaves the primary as it is; b is
-            tracked and reported (``guard_max_bias``) either way. Default 0.25
+            (ln; + = it forecast the air too dense). 0 leaves the primary as it is (the
+            significant gain below included); b is tracked and reported
+            (``guard_max_bias``) either way. Default 0.25
             (``docs/robustness.md`` s.7: chosen on the built-in stress sets as the gain
             with the fewest cases lost to the filter under whole-column offsets whose
             paper-dispersion mean is no worse than uncorrected; held out on every shared
@@ -81,11 +85,23 @@ class GuardConfig:
         bias_gain_significant: the gain once b is significant for the altitude, [0, 2]: with
             z = |b| / ``BIAS_SD``(h) (h the altitude of the last check), the gain is
             ``bias_gain`` for z <= ``bias_z[0]``, this for z >= ``bias_z[1]`` and linear in
-            between. 0 (default): ``bias_gain`` whatever z. On the training distribution b
-            shrinks with altitude (sd 0.10 at 40-45 km, 0.034 at 5-10 km) while under a
-            whole-column offset it stays at 0.15-0.2, so low down an offset stands out
-            (``docs/robustness.md`` s.7, "A gain for a significant bias").
+            between, weighted by the skill gate ``bias_skill``. 0: ``bias_gain`` whatever z.
+            On the training distribution b shrinks with altitude (sd 0.10 at 40-45 km,
+            0.034 at 5-10 km) while under a whole-column offset it stays at 0.15-0.2, so low
+            down an offset stands out. Default 0.75 with the skill gate (-0.05, 0.05),
+            chosen on the built-in stress sets and held out on every shared source
+            afterwards (``docs/robustness.md`` s.7, "A skill gate").
         bias_z: (z0, z1) of ``bias_gain_significant``, 0 <= z0 < z1 <= 50.
+        bias_skill: (s0, s1), -5 <= s0 < s1 <= 5, or None: a second gate on
+            ``bias_gain_significant``. With d = skill(primary) - skill(fallback) at lead
+            ``lag`` (the exponentially weighted mean |r_f| of each; d > 0: the fallback
+            forecasts better), the significant gain is weighted by clip((d - s0) / (s1 - s0),
+            0, 1), and by 0 before the skill comparison is ready. The fading-memory fallback
+            holds the measured deviation at every altitude below, which is right under a
+            whole-column offset and wrong where the deviation shrinks toward the ground
+            (a cold or warm column), so its forecasts tell the two apart
+            (``docs/robustness.md`` s.7, "A skill gate"). None: no gate. Default
+            (-0.05, 0.05).
     """
 
     consistency: float = 0.35
@@ -98,10 +114,21 @@ class GuardConfig:
     bias_gain: float = 0.25
     bias_weight: float = 0.2
     bias_deadzone: float = 0.0
-    bias_gain_significant: float = 0.0
+    bias_gain_significant: float = 0.75
     bias_z: tuple[float, float] = (2.5, 4.0)
+    bias_skill: tuple[float, float] | None = (-0.05, 0.05)
 
     def __post_init__(self) -> None:
+        if self.bias_skill is not None:
+            try:
+                s0, s1 = (float(v) for v in self.bias_skill)
+            except (TypeError, ValueError):
+                raise ConfigError(f"guard.bias_skill = {self.bias_skill!r}: expected two "
+                                  "numbers (s0, s1) or null") from None
+            if not -5.0 <= s0 < s1 <= 5.0:
+                raise ConfigError(f"guard.bias_skill = {self.bias_skill!r}: needs "
+                                  "-5 <= s0 < s1 <= 5")
+            object.__setattr__(self, "bias_skill", (s0, s1))
         check_range("guard.bias_gain_significant", self.bias_gain_significant, 0.0, 2.0)
         try:
             z0, z1 = (float(v) for v in self.bias_z)
@@ -254,13 +281,18 @@ class DensityGuard:
         c = self.config
         g: float | np.ndarray = c.bias_gain
         gs = c.bias_gain_significant
-        if (g > 0.0 or gs > 0.0) and self.bias.size == primary.log_density.shape[0]:
+        if g > 0.0 and self.bias.size == primary.log_density.shape[0]:
             if gs > 0.0:
                 z0, z1 = c.bias_z
                 # no check yet (NaN altitude): the top band's sd, and b is 0 there anyway
                 sd = np.interp(np.nan_to_num(self.altitude, nan=np.inf), BIAS_SD_ALTITUDE_M,
                                BIAS_SD)
                 w = np.clip((np.abs(self.bias) / sd - z0) / (z1 - z0), 0.0, 1.0)
+                if c.bias_skill is not None:
+                    s0, s1 = c.bias_skill
+                    d = self.skill[0, 0] - self.skill[0, 1]
+                    ws = np.clip((d - s0) / (s1 - s0), 0.0, 1.0)
+                    w = w * np.where(self.scored >= _MIN_SCORED, ws, 0.0)
                 g = c.bias_gain + (gs - c.bias_gain) * w
             shift = g * np.sign(self.bias) * np.maximum(np.abs(self.bias) - c.bias_deadzone,
                                                         0.0)
