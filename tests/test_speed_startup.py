@@ -106,3 +106,21 @@ def test_train_and_curriculum_write_environment_json(tmp_path, monkeypatch):
                            progress=False, log=lambda s: None)
     env = json.loads((tmp_path / "c" / ENVIRONMENT_FILE).read_text())
     assert env["rhoguide"] and (env["git"] is None or "commit" in env["git"])
+
+
+def test_a_campaign_and_its_summary_do_not_import_matplotlib(tmp_path):
+    """matplotlib costs about a second to import: a campaign, its summary and the evaluation
+    package's tables load it only when a figure is asked for (a fresh interpreter, so that
+    no other test's import counts)."""
+    import subprocess
+
+    code = (
+        "import sys, rhoguide\n"
+        f"r = rhoguide.campaign(estimator='exponential', cases=2, out=r'{tmp_path / 'c'}')\n"
+        "r.summary(); r.table()\n"
+        "import rhoguide.evaluation as ev\n"
+        "assert 'matplotlib' not in sys.modules, 'matplotlib was imported'\n"
+        "ev.plot_flight  # the figures load on first use\n"
+        "assert 'matplotlib' in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)

@@ -2,9 +2,15 @@
 
 Nothing here simulates: it reads what campaigns stored (their statistics are
 ``campaign.summary``'s, re-exported here) and draws figures, the learning stage's among them.
+
+The figure functions are loaded on first use (``__getattr__``): importing this package, or any
+of its table and report modules, does not import matplotlib, which costs about a second at
+every campaign's end (its summary reads ``Summary``) and in every worker that reads one.
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
 
 from rhoguide.campaign.summary import (
     EDL_FIELDS,
@@ -23,16 +29,6 @@ from rhoguide.campaign.summary import (
     summarize,
     summarize_all,
 )
-from rhoguide.evaluation.figures import (
-    exponential_density,
-    plot_curriculum,
-    plot_density_error,
-    plot_density_profiles,
-    plot_flight,
-    plot_loss_curves,
-    plot_miss_scatter,
-    plot_range_histogram,
-)
 from rhoguide.evaluation.paper import (
     SOURCE,
     TABLE7_NOISELESS,
@@ -48,6 +44,32 @@ from rhoguide.evaluation.report import (
     write_report,
 )
 from rhoguide.evaluation.tables import comparison_table, edl_table, write_table_csv
+
+if TYPE_CHECKING:
+    from rhoguide.evaluation.figures import (
+        exponential_density,
+        plot_curriculum,
+        plot_density_error,
+        plot_density_profiles,
+        plot_flight,
+        plot_loss_curves,
+        plot_miss_scatter,
+        plot_range_histogram,
+    )
+
+#: Names re-exported from ``rhoguide.evaluation.figures``, imported when first asked for.
+_FIGURES = frozenset({
+    "exponential_density", "plot_curriculum", "plot_density_error", "plot_density_profiles",
+    "plot_flight", "plot_loss_curves", "plot_miss_scatter", "plot_range_histogram",
+})
+
+
+def __getattr__(name: str) -> Any:
+    if name in _FIGURES:
+        from rhoguide.evaluation import figures
+
+        return getattr(figures, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = [
     "EDL_FIELDS",
