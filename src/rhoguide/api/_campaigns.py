@@ -6,12 +6,12 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rhoguide.api._common import estimator_name
+from rhoguide.api._common import estimator_name, model_option
 from rhoguide.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -137,7 +137,7 @@ def campaign(
     workers: int | None = 1,
     backend: str = "local",
     noise: bool = False,
-    model: str | os.PathLike[str] | None = None,
+    model: str | os.PathLike[str] | Sequence[str | os.PathLike[str]] | None = None,
     *,
     gamma0_deg: float | str | None = None,
     lateral: str | None = None,
@@ -170,7 +170,8 @@ def campaign(
         workers, backend, scheduler: ``local`` processes (``workers`` of them; None: every
             core), ``dask`` (``scheduler`` address, else a local cluster) or ``serial``.
         noise: the paper's Table 4 measurement noise.
-        model: LSTM checkpoint (estimator ``lstm`` only).
+        model: LSTM checkpoint (estimator ``lstm`` only); a list of them, or one string of
+            comma-separated paths, flies their ensemble.
         gamma0_deg: entry flight-path angle [deg], ``"auto"`` (trim on the preset's nominal
             atmosphere) or None (the mission's).
         lateral: guidance lateral channel (``deadband`` | ``predictive``); None: the
@@ -239,7 +240,7 @@ def campaign(
     guidance = replace(guidance, lateral=lateral)
     options = dict(estimator_options or {})
     if model is not None:
-        options["path"] = str(model)
+        options["path"] = model_option(model)
     spec = parse_dispersions(dispersions)
     box = DeployBox.parse(deploy_box) if isinstance(deploy_box, str) else deploy_box
 

@@ -123,6 +123,14 @@ def estimator_name(estimator: Any, model: Any = None) -> str:
     return _check_model(name, model)
 
 
+def model_option(model: Any) -> str | list[str]:
+    """The ``model`` argument as the JSON-able estimator option: one path as a string, an
+    ensemble (a list or tuple of paths) as a list of strings."""
+    if isinstance(model, (list, tuple)):
+        return [str(m) for m in model]
+    return str(model)
+
+
 def _check_model(name: str, model: Any) -> str:
     if model is not None and name != "lstm":
         raise ConfigError(f"model = {str(model)!r} is for estimator 'lstm' only (estimator is "

@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rhoguide._io import dumps_strict
-from rhoguide.api._common import estimator_name, finite_or_none, resolve_atmosphere
+from rhoguide.api._common import (
+    estimator_name,
+    finite_or_none,
+    model_option,
+    resolve_atmosphere,
+)
 from rhoguide.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -195,7 +201,7 @@ def fly(
     case: int = 0,
     gamma0_deg: float | str | None = None,
     noise: bool = False,
-    model: str | os.PathLike[str] | None = None,
+    model: str | os.PathLike[str] | Sequence[str | os.PathLike[str]] | None = None,
     mission: Mission | None = None,
     vehicle: Vehicle | None = None,
     guidance: GuidanceConfig | None = None,
@@ -222,7 +228,8 @@ def fly(
             perfect density knowledge), or None (the mission's).
         noise: the paper's Table 4 measurement noise, on the stream of campaign case
             ``(seed, case)``.
-        model: LSTM checkpoint (estimator ``lstm`` only).
+        model: LSTM checkpoint (estimator ``lstm`` only); a list of them, or one string of
+            comma-separated paths, flies their ensemble.
         mission, vehicle, guidance: defaults: the paper's (``Mission()``, ``Vehicle()``,
             ``GuidanceConfig()``).
         lateral: guidance lateral channel (``deadband`` | ``predictive``), overriding
@@ -281,7 +288,7 @@ def fly(
                                       * DEG)
     options = dict(estimator_options or {})
     if model is not None:
-        options["checkpoint"] = str(model)
+        options["checkpoint"] = model_option(model)
     est = make_estimator(name, **options)
     # the noise stream of the campaign case this flight re-flies (draw(spec, seed, case))
     noise_seed = draw(DispersionSpec.paper(), seed or 0, case).noise_seed

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -79,6 +79,9 @@ class LSTMEstimator(Estimator):
             its NumPy export (``.npz``, ``rhoguide export``; flown without importing torch).
             Default: the shipped quick-preset model, as its export ``DEFAULT_EXPORT`` (the
             checkpoint ``DEFAULT_CHECKPOINT`` when the export is missing or stale).
+            A sequence of paths, or one string of comma-separated paths, flies an ensemble:
+            every member steps on the same measurements and the estimate is the members'
+            mean ln rho on the onboard grid (``docs/robustness.md``, "An ensemble").
         path: alias of ``checkpoint`` (what ``rhoguide campaign --model`` passes).
         model: a ``DensityLSTM`` or ``ModelArrays`` to use instead of a file.
         backend: ``"numpy"`` (default) or ``"torch"`` (imports torch). Measured
@@ -113,19 +116,27 @@ class LSTMEstimator(Estimator):
         if checkpoint is not None and path is not None:
             raise ValueError("give checkpoint or path, not both")
         checkpoint = checkpoint if checkpoint is not None else path
-        self.checkpoint: Path | None = None
-        self.meta: dict[str, Any] = {}
-        if model is None:
-            model = self._load(Path(checkpoint) if checkpoint is not None else None)
-        if backend == "numpy":
-            if not isinstance(model, ModelArrays):
-                model.eval()
-            self.stepper: Any = NumpyLSTMStepper(model, dtype=dtype)
-        elif backend == "torch":
-            model = model.to_torch() if isinstance(model, ModelArrays) else model.eval()
-            self.stepper = TorchLSTMStepper(model)
-        else:
+        members = ensemble_paths(checkpoint)
+        if model is not None and len(members) > 1:
+            raise ValueError("give a model or an ensemble of checkpoints, not both")
+        if backend not in ("numpy", "torch"):
             raise ValueError(f"backend must be 'numpy' or 'torch', got {backend!r}")
+        self.checkpoint: Path | None = None
+        self.checkpoints: list[Path] = []
+        self.meta: dict[str, Any] = {}
+        steppers: list[Any] = []
+        for i, member in enumerate(members if model is None else [None]):
+            m = model if model is not None else self._load(member, first=i == 0)
+            if backend == "numpy":
+                if not isinstance(m, ModelArrays):
+                    m.eval()
+                steppers.append(NumpyLSTMStepper(m, dtype=dtype))
+            else:
+                m = m.to_torch() if isinstance(m, ModelArrays) else m.eval()
+                steppers.append(TorchLSTMStepper(m))
+        self.stepper: Any = steppers[0]
+        #: the other members of an ensemble (none for one network)
+        self.members: list[Any] = steppers[1:]
         self._op = eta_to_log_density_operator(ONBOARD_GRID)
         if guard is True:
             guard = GuardConfig()
@@ -137,9 +148,10 @@ class LSTMEstimator(Estimator):
         self.n = 0
         self._od: OnboardDensity | None = None
 
-    def _load(self, given: Path | None) -> Any:
+    def _load(self, given: Path | None, first: bool = True) -> Any:
         """The model behind a file (``.npz``: arrays, no torch; else a torch checkpoint), or
-        the shipped one; sets ``checkpoint`` and ``meta``."""
+        the shipped one; appends to ``checkpoints`` and, for the first, sets ``checkpoint``
+        and ``meta``."""
         from rhoguide.learning.export import is_npz, load_npz
 
         ckpt = given if given is not None else _default_model()
@@ -148,19 +160,24 @@ class LSTMEstimator(Estimator):
                     "or train one with `rhoguide reproduce --preset quick` and pass its "
                     "best.pt with --model)" if given is None else "")
             raise FileNotFoundError(f"LSTM checkpoint not found: {ckpt}{hint}")
-        self.checkpoint = ckpt
+        self.checkpoints.append(ckpt)
         if is_npz(ckpt):
             arrays = load_npz(ckpt)
-            self.meta = dict(arrays.meta)
-            return arrays
-        from rhoguide.learning.model import load_checkpoint
+            meta: dict[str, Any] = dict(arrays.meta)
+            model: Any = arrays
+        else:
+            from rhoguide.learning.model import load_checkpoint
 
-        model, self.meta = load_checkpoint(ckpt)
+            model, meta = load_checkpoint(ckpt)
+        if first:
+            self.checkpoint, self.meta = ckpt, meta
         return model
 
     def reset(self, n: int, context: EstimatorContext | None = None) -> None:
         self.n = int(n)
         self.stepper.reset(self.n)
+        for member in self.members:
+            member.reset(self.n)
         self._od = None
         # the guard needs the onboard vehicle model (rho from drag); a bare network (unit tests
         # without a vehicle) runs unguarded
@@ -177,6 +194,8 @@ class LSTMEstimator(Estimator):
             raise ValueError(f"measurements must be ({self.n}, 10), got {x.shape}")
         act = np.asarray(active, dtype=bool)
         self.stepper.step(x, act)
+        for member in self.members:
+            member.step(x, act)
         self._od = None
         if self.guard is not None and self.fallback is not None:
             self.fallback.update(x, act)
@@ -185,14 +204,24 @@ class LSTMEstimator(Estimator):
 
     @property
     def eta(self) -> np.ndarray:
-        """Current pseudodensity prediction (N, 39) on ``TARGET_ALTITUDES_M``."""
-        return self.stepper.eta
+        """Current pseudodensity prediction (N, 39) on ``TARGET_ALTITUDES_M``; for an
+        ensemble, that of the members' mean ln rho (eta = sqrt(mean max(eta_i, 0)^2))."""
+        if not self.members:
+            return self.stepper.eta
+        e2 = [np.maximum(s.eta, 0.0) ** 2 for s in (self.stepper, *self.members)]
+        return np.sqrt(np.mean(e2, axis=0))
+
+    def _log_density(self, eta: np.ndarray) -> np.ndarray:
+        blocks = row_blocks(eta.shape[0])  # the same row blocks as the stepper's products
+        return (_apply(eta, *self._op) if len(blocks) == 1
+                else np.concatenate([_apply(eta[b], *self._op) for b in blocks]))
 
     def _network_density(self) -> OnboardDensity:
-        eta = self.stepper.eta
-        blocks = row_blocks(eta.shape[0])  # the same row blocks as the stepper's products
-        log_rho = (_apply(eta, *self._op) if len(blocks) == 1
-                   else np.concatenate([_apply(eta[b], *self._op) for b in blocks]))
+        log_rho = self._log_density(self.stepper.eta)
+        if self.members:  # the ensemble's mean ln rho on the onboard grid
+            for member in self.members:
+                log_rho += self._log_density(member.eta)
+            log_rho /= 1 + len(self.members)
         ones = np.ones(self.n)
         return OnboardDensity(log_density=log_rho, lift_scale=ones, drag_scale=ones.copy(),
                               grid=ONBOARD_GRID)
@@ -208,7 +237,10 @@ class LSTMEstimator(Estimator):
 
     def spread(self) -> np.ndarray | None:
         """ln sigma (N, 39) of the network's ln-density error on ``TARGET_ALTITUDES_M`` from
-        its spread head (``rhoguide.learning.uncertainty``), or None for a model without one."""
+        its spread head (``rhoguide.learning.uncertainty``), or None for a model without one
+        and for an ensemble (its members' bands were calibrated one network at a time)."""
+        if self.members:
+            return None
         ls = getattr(self.stepper, "log_sigma", None)
         return None if ls is None else np.array(ls)
 
@@ -225,6 +257,26 @@ class LSTMEstimator(Estimator):
         q = self.stepper.q68 if level == 0.68 else self.stepper.q95
         e = np.maximum(self.stepper.eta, 0.0)
         return band_log_density(-(e * e) * _LN10, ls, q)
+
+
+def ensemble_paths(checkpoint: str | os.PathLike[str] | Sequence[Any] | None
+                   ) -> list[Path | None]:
+    """The checkpoints of ``checkpoint``: one path, a sequence of paths (an ensemble), or a
+    string of comma-separated paths (what ``--model a.npz,b.npz`` passes; a string naming an
+    existing file is one path even with a comma in it). None: the shipped model."""
+    if checkpoint is None:
+        return [None]
+    if isinstance(checkpoint, (list, tuple)):
+        if not checkpoint:
+            raise ConfigError("model: an empty list of checkpoints")
+        return [Path(c) for c in checkpoint]
+    text = os.fspath(checkpoint)
+    if "," in text and not Path(text).exists():
+        parts = [p.strip() for p in text.split(",")]
+        if any(not p for p in parts):
+            raise ConfigError(f"model = {text!r}: an empty path in the comma-separated list")
+        return [Path(p) for p in parts]
+    return [Path(text)]
 
 
 def _default_model() -> Path:
