@@ -195,3 +195,17 @@ def test_a_stage_beside_the_driver_hands_its_error_back(tmp_path: Path) -> None:
     procs = list((getattr(beside._pool, "_processes", None) or {}).values())
     beside.stop()
     assert not any(p.is_alive() for p in procs)
+
+
+def test_density_section_shows_a_dash_where_a_reference_is_missing():
+    """A mixture's data set has no Bayes reference: the report's table and text say so with
+    a dash and a sentence, never "nan"."""
+    from rhoguide.reproduce.report import _density_section
+
+    d = {"altitude_km": [4.0, 6.0], "at_guidance_start_pct": [4.2, 3.5],
+         "irreducible_at_guidance_start_pct": [2.7, 2.8], "at_end_pct": [2.9, 2.2],
+         "irreducible_at_end_pct": [1.5, 0.7]}
+    sec = _density_section(d, [])
+    assert "nan" not in sec.table_md.lower() and "nan" not in sec.text.lower()
+    assert "| 4 | 4.20 | 2.70 | 1.56 | - | - | - | 2.90 | 1.50 |" in sec.table_md
+    assert "No Bayes estimate here" in sec.text

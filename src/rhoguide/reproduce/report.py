@@ -4,6 +4,7 @@ stages' stored results."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 from pathlib import Path
@@ -182,10 +183,13 @@ def _density_section(d: dict, figures: list[Path]) -> Any:
             "Bayes, dust and wave unknown (%) | ratio | ideal, continuous profile (%) | "
             "LSTM at end (%) | ideal at end (%) |",
             "|---|---|---|---|---|---|---|---|---|"]
+    def num(v: float) -> str:  # a missing reference is a dash, not "nan"
+        return f"{v:.2f}" if math.isfinite(v) else "-"
+
     for h, a, b, g, c, e, f in zip(d["altitude_km"], d["at_guidance_start_pct"], irr, bay,
                                    cont, d["at_end_pct"], irr_end, strict=True):
-        rows.append(f"| {h:.0f} | {a:.2f} | {b:.2f} | {a / b:.2f} | {g:.2f} | {a / g:.2f} | "
-                    f"{c:.2f} | {e:.2f} | {f:.2f} |")
+        rows.append(f"| {h:.0f} | {num(a)} | {num(b)} | {num(a / b)} | {num(g)} | "
+                    f"{num(a / g)} | {num(c)} | {num(e)} | {num(f)} |")
     text = (
         "Mean percent error of the density predicted from the measurements so far, on held-out "
         "exponential-model cases, beside the irreducible error of the ideal causal predictor "
@@ -196,6 +200,11 @@ def _density_section(d: dict, figures: list[Path]) -> Any:
         "uniform prior, ``rhoguide.atmosphere.posterior``): what any onboard estimator can "
         "reach. The continuous-profile column assumes the whole profile above the vehicle "
         "known, which no 1 Hz estimator can reach.")
+    if not any(math.isfinite(v) for v in bay):
+        text += (" No Bayes estimate here (a dash): it exists for the built-in model's "
+                 "uniform dust and wave dispersions only, and these cases were drawn from "
+                 "another distribution (a mixture, or the thermal knob, whose unknown mean "
+                 "profile is also why the ideal, which knows it, is further ahead).")
     if "reconstruction_at_guidance_start_pct" in d:
         text += (
             f" At guidance start (median altitude {d['median_guidance_start_altitude_km']:.1f} km)"
@@ -204,8 +213,8 @@ def _density_section(d: dict, figures: list[Path]) -> Any:
             f" %), altitudes ahead {d['prediction_at_guidance_start_pct']:.2f} % (ideal "
             f"{d.get('irreducible_prediction_at_guidance_start_pct', float('nan')):.2f} %); "
             "largest ratio to the ideal "
-            f"{d.get('max_ratio_to_irreducible_at_guidance_start') or float('nan'):.2f}, to "
+            f"{num(d.get('max_ratio_to_irreducible_at_guidance_start') or float('nan'))}, to "
             "the Bayes estimate "
-            f"{d.get('max_ratio_to_bayes_at_guidance_start') or float('nan'):.2f}.")
+            f"{num(d.get('max_ratio_to_bayes_at_guidance_start') or float('nan'))}.")
     return ReportSection("Density accuracy of the first network (Figs. 5-6)", text,
                          table_md="\n".join(rows), figures=figures)
