@@ -90,7 +90,7 @@ def test_guard_is_silent_in_distribution():
 def test_bias_correction_shifts_the_primary_by_the_gain_beyond_the_deadzone():
     from rhoguide.estimators.base import OnboardDensity
 
-    g = DensityGuard(GuardConfig(bias_gain=0.5, bias_deadzone=0.1))
+    g = DensityGuard(GuardConfig(bias_gain=0.5, bias_deadzone=0.1, bias_skill_dense=None))
     g.reset(3, None)
     g.bias[:] = [0.3, -0.05, -0.4]  # ln, + = the primary forecast too dense
     log_rho = np.zeros((3, 5))
@@ -118,7 +118,7 @@ def test_bias_correction_on_a_thinner_whole_column():
     miss_fixed = simulate(mission, v, g, tabs, fixed).miss
     # a quarter of the bias (GuardConfig.bias_gain = 0.25), without the significant gain
     miss_default = simulate(mission, v, g, tabs, make_estimator(
-        "lstm", guard={"bias_gain_significant": 0.0})).miss
+        "lstm", guard={"bias_gain_significant": 0.0, "bias_skill_dense": None})).miss
     # the bias is recorded whether or not it is applied: on these draws its largest size is
     # 0.14-0.27 in every case, against a median of 0.12 on the paper's dispersions
     assert (plain.diagnostics()["guard_max_bias"] > 0.1).all()
@@ -138,7 +138,7 @@ def test_significant_bias_gain_ramps_with_the_bias_in_sd_of_its_altitude():
     from rhoguide.estimators.guard import BIAS_SD, BIAS_SD_ALTITUDE_M
 
     g = DensityGuard(GuardConfig(bias_gain=0.25, bias_gain_significant=0.75,
-                                 bias_z=(2.5, 4.0), bias_skill=None))
+                                 bias_z=(2.5, 4.0), bias_skill=None, bias_skill_dense=None))
     g.reset(4, None)
     sd_low, sd_top = BIAS_SD[0], BIAS_SD[-1]
     # at 7.5 km (the lowest band centre): z = 1.5 (the base gain), 3.0 (a third of the way),
@@ -154,14 +154,17 @@ def test_significant_bias_gain_ramps_with_the_bias_in_sd_of_its_altitude():
     # the defaults (docs/robustness.md s.7), and a JSON list is read as the (z0, z1) pair
     assert GuardConfig().bias_gain_significant == 0.75
     assert GuardConfig().bias_skill == (-0.05, 0.05)
+    assert GuardConfig().bias_skill_dense == (-0.25, -0.1)
     assert GuardConfig(bias_z=[2, 3]).bias_z == (2.0, 3.0)  # type: ignore[arg-type]
     for bad in ((3.0, 2.0), (-1.0, 2.0), (1.0,), "ab"):
         with pytest.raises(ConfigError, match="guard.bias_z"):
             GuardConfig(bias_z=bad)  # type: ignore[arg-type]
     assert GuardConfig(bias_skill=[-0.1, 0]).bias_skill == (-0.1, 0.0)  # type: ignore[arg-type]
     for bad in ((0.1, -0.1), (-6.0, 0.0), (1.0,), "ab"):
-        with pytest.raises(ConfigError, match="guard.bias_skill"):
+        with pytest.raises(ConfigError, match="guard.bias_skill "):
             GuardConfig(bias_skill=bad)  # type: ignore[arg-type]
+        with pytest.raises(ConfigError, match="guard.bias_skill_dense"):
+            GuardConfig(bias_skill_dense=bad)  # type: ignore[arg-type]
     # bias_gain 0 turns the correction off, the significant gain included
     off = DensityGuard(GuardConfig(bias_gain=0.0))
     off.reset(4, None)
@@ -179,7 +182,7 @@ def test_skill_gate_weights_the_significant_gain_by_the_fallbacks_relative_skill
     from rhoguide.estimators.guard import _MIN_SCORED, BIAS_SD, BIAS_SD_ALTITUDE_M
 
     g = DensityGuard(GuardConfig(bias_gain=0.25, bias_gain_significant=0.75, bias_z=(2.5, 4.0),
-                                 bias_skill=(-0.05, 0.05)))
+                                 bias_skill=(-0.05, 0.05), bias_skill_dense=None))
     g.reset(5, None)
     g.altitude[:] = BIAS_SD_ALTITUDE_M[0]
     g.bias[:] = 6.0 * BIAS_SD[0]  # z = 6: fully significant
@@ -195,28 +198,52 @@ def test_skill_gate_weights_the_significant_gain_by_the_fallbacks_relative_skill
     np.testing.assert_allclose(od.log_density[:, 0], -gain * g.bias, rtol=1e-12)
 
 
+def test_dense_skill_gate_weights_the_whole_correction_where_the_primary_forecasts_too_dense():
+    """``bias_skill_dense`` (s0, s1): where b > 0 the whole gain (base included) is weighted
+    by clip((d - s0) / (s1 - s0), 0, 1), by 0 before the skill comparison is ready; where
+    b < 0 the gain is left as it is."""
+    from rhoguide.estimators.base import OnboardDensity
+    from rhoguide.estimators.guard import _MIN_SCORED
+
+    g = DensityGuard(GuardConfig(bias_gain=0.25, bias_gain_significant=0.0,
+                                 bias_skill_dense=(-0.25, -0.1)))
+    g.reset(6, None)
+    g.bias[:] = [0.1, 0.1, 0.1, 0.1, -0.1, 0.1]
+    g.scored[:] = [_MIN_SCORED] * 5 + [_MIN_SCORED - 1]
+    # d = primary - fallback: 0.3 worse (shut), 0.175 worse (half), 0.05 worse (open), as
+    # good (open); a too-thin forecast with a much worse fallback (no gate); not ready (shut)
+    g.skill[0, 0] = 0.1
+    g.skill[0, 1] = [0.4, 0.275, 0.15, 0.1, 0.4, 0.1]
+    w = np.array([0.0, 0.5, 1.0, 1.0, 1.0, 0.0])
+    log_rho = np.zeros((6, 5))
+    ones = np.ones(6)
+    od = g.select(OnboardDensity(log_rho, ones, ones), OnboardDensity(log_rho, ones, ones))
+    np.testing.assert_allclose(od.log_density[:, 0], -0.25 * w * g.bias, rtol=1e-12,
+                               atol=1e-15)
+
+
 def test_significant_bias_gain_on_a_thinner_column_and_in_distribution():
     """On the 0.8x column of the test above the default's significant gain lands closer than
     the base gain alone; on the paper's own draws its gates stay shut and the flights are
     those of the base gain alone."""
     v, g = Vehicle(), GuidanceConfig()
-    base = {"bias_gain_significant": 0.0}
+    base = {"bias_gain_significant": 0.0, "bias_skill_dense": None}
     mission, tabs = _draws(8, 0.8)
     thin = simulate(mission, v, g, tabs, make_estimator("lstm")).miss
     ungated = simulate(mission, v, g, tabs, make_estimator(
-        "lstm", guard={"bias_skill": None})).miss
+        "lstm", guard={"bias_skill": None, "bias_skill_dense": None})).miss
     quarter = simulate(mission, v, g, tabs, make_estimator("lstm", guard=base)).miss
-    # measured on these 8 draws: 0.78 km (0.71 without the skill gate) against 1.09 with the
-    # base gain alone (0.48 at a uniform gain of 0.5, 1.91 uncorrected); 0.8x leaves 0.09 km
-    # for another BLAS's last bits; the skill gate gives back some of the gain, not all
+    # measured on these 8 draws: 0.81 km (0.71 without the skill gates) against 1.09 with the
+    # base gain alone (0.48 at a uniform gain of 0.5, 1.91 uncorrected); 0.8x leaves 0.06 km
+    # for another BLAS's last bits; the skill gates give back some of the gain, not all
     assert thin.mean() < 0.8 * quarter.mean()
     assert thin.mean() < 1.2 * ungated.mean()
     mission, tabs = _draws(8, 1.0)
     paper = simulate(mission, v, g, tabs, make_estimator("lstm")).miss
     # the bias on the paper's draws stays under 2.5 sd of its altitude on every step of
-    # these 8 cases, so the gain is the base gain's exactly
-    np.testing.assert_array_equal(paper, simulate(mission, v, g, tabs,
-                                                  make_estimator("lstm", guard=base)).miss)
+    # these 8 cases, so the gain is that of the default without the significant gain exactly
+    np.testing.assert_array_equal(paper, simulate(mission, v, g, tabs, make_estimator(
+        "lstm", guard={"bias_gain_significant": 0.0})).miss)
 
 
 def test_guarded_estimator_wraps_any_estimator():

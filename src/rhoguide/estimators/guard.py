@@ -25,6 +25,8 @@ spread on the training distribution at the current altitude (``BIAS_SD``, which 
 toward the ground) *and* the fallback forecasts about as well as the primary
 (``bias_skill``): the fading-memory fallback holds the measured deviation below the vehicle,
 right under a whole-column offset and wrong where the deviation shrinks toward the ground.
+Where the network forecasts too dense and the fallback forecasts much worse, nothing is
+corrected (``bias_skill_dense``).
 
 A third check compares forecast skill: the exponentially weighted mean |r_f| of the primary and
 of the fallback at leads of ``lag`` and ``2 lag`` steps; the primary yields where the fallback
@@ -102,6 +104,15 @@ class GuardConfig:
             (a cold or warm column), so its forecasts tell the two apart
             (``docs/robustness.md`` s.7, "A skill gate"). None: no gate. Default
             (-0.05, 0.05).
+        bias_skill_dense: (s0, s1), -5 <= s0 < s1 <= 5, or None: the same skill gate on the
+            whole correction, base gain included, where the primary forecasts the air too
+            dense (b > 0): a column colder than training, whose deviation shrinks toward the
+            ground, makes the network forecast too dense while the fallback forecasts far
+            worse, and there the correction costs. Where it forecasts too thin (b < 0, as
+            under a denser column, where the fallback forecasts worse aloft too) the gate does
+            not apply. Default (-0.25, -0.1), chosen on the built-in stress sets and held out
+            afterwards (``docs/robustness.md`` s.7, "The skill gate where the network
+            forecasts too dense"). None: no gate.
     """
 
     consistency: float = 0.35
@@ -117,18 +128,21 @@ class GuardConfig:
     bias_gain_significant: float = 0.75
     bias_z: tuple[float, float] = (2.5, 4.0)
     bias_skill: tuple[float, float] | None = (-0.05, 0.05)
+    bias_skill_dense: tuple[float, float] | None = (-0.25, -0.1)
 
     def __post_init__(self) -> None:
-        if self.bias_skill is not None:
+        for name in ("bias_skill", "bias_skill_dense"):
+            value = getattr(self, name)
+            if value is None:
+                continue
             try:
-                s0, s1 = (float(v) for v in self.bias_skill)
+                s0, s1 = (float(v) for v in value)
             except (TypeError, ValueError):
-                raise ConfigError(f"guard.bias_skill = {self.bias_skill!r}: expected two "
-                                  "numbers (s0, s1) or null") from None
+                raise ConfigError(f"guard.{name} = {value!r}: expected two numbers (s0, s1) "
+                                  "or null") from None
             if not -5.0 <= s0 < s1 <= 5.0:
-                raise ConfigError(f"guard.bias_skill = {self.bias_skill!r}: needs "
-                                  "-5 <= s0 < s1 <= 5")
-            object.__setattr__(self, "bias_skill", (s0, s1))
+                raise ConfigError(f"guard.{name} = {value!r}: needs -5 <= s0 < s1 <= 5")
+            object.__setattr__(self, name, (s0, s1))  # a JSON list -> the tuple
         check_range("guard.bias_gain_significant", self.bias_gain_significant, 0.0, 2.0)
         try:
             z0, z1 = (float(v) for v in self.bias_z)
@@ -294,6 +308,14 @@ class DensityGuard:
                     ws = np.clip((d - s0) / (s1 - s0), 0.0, 1.0)
                     w = w * np.where(self.scored >= _MIN_SCORED, ws, 0.0)
                 g = c.bias_gain + (gs - c.bias_gain) * w
+            if c.bias_skill_dense is not None:
+                # where the primary forecasts too dense, no correction while the fallback
+                # forecasts much worse (a column whose deviation shrinks toward the ground)
+                s0, s1 = c.bias_skill_dense
+                d = self.skill[0, 0] - self.skill[0, 1]
+                wd = np.where(self.scored >= _MIN_SCORED,
+                              np.clip((d - s0) / (s1 - s0), 0.0, 1.0), 0.0)
+                g = g * np.where(self.bias > 0.0, wd, 1.0)
             shift = g * np.sign(self.bias) * np.maximum(np.abs(self.bias) - c.bias_deadzone,
                                                         0.0)
             primary = OnboardDensity(primary.log_density - shift[:, None],
