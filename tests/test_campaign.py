@@ -516,3 +516,27 @@ def test_real_campaign_identical_serially_in_processes_and_on_dask(tmp_path):
         for var in ("range_to_go_m", "crossrange_m", "miss_m", "peak_load_g", "status"):
             np.testing.assert_array_equal(runs["serial"][var].values, runs[tag][var].values,
                                           err_msg=f"{var} differs between serial and {tag}")
+
+
+def test_cli_hints_at_the_trim_for_real_profiles_at_the_mission_angle(tmp_path, marsgram_dir):
+    """A gram: campaign at the mission's fixed entry angle says on stderr that --gamma0 auto
+    trims it on the source's mean; with --gamma0 given, or with --json, it says nothing."""
+    from typer.testing import CliRunner
+
+    from rhoguide.cli import app
+    from rhoguide.cli._campaign import GRAM_ENTRY_HINT
+
+    runner = CliRunner()
+    src = f"gram:{marsgram_dir / 'LAT20N.txt.gz'}"
+    base = ["campaign", "--estimator", "oracle", "--cases", "1", "--backend", "serial",
+            "--dispersions", src, "--no-progress"]
+    r = runner.invoke(app, [*base, "--out", str(tmp_path / "a")])
+    assert r.exit_code == 0, r.output
+    assert GRAM_ENTRY_HINT in r.stderr and "--gamma0 auto" in GRAM_ENTRY_HINT
+    r = runner.invoke(app, [*base, "--gamma0", "auto", "--out", str(tmp_path / "b")])
+    assert r.exit_code == 0, r.output
+    assert GRAM_ENTRY_HINT not in r.stderr
+    r = runner.invoke(app, [*base, "--json", "--out", str(tmp_path / "c")])
+    assert r.exit_code == 0, r.output
+    json.loads(r.stdout)
+    assert GRAM_ENTRY_HINT not in r.stderr

@@ -41,6 +41,14 @@ def _default_out(estimator: str, dispersions: str, seed: int, noise: bool) -> Pa
     return Path("campaigns") / f"{name}-{tag}-seed{seed}{'-noise' if noise else ''}"
 
 
+#: Said on stderr when real MarsGRAM profiles fly at the mission's fixed entry angle.
+GRAM_ENTRY_HINT = (
+    "note: real MarsGRAM profiles flown at the mission's entry angle; their mean can be far "
+    "from the design atmosphere (a column half as dense aloft overshoots whatever the "
+    "estimator), and --gamma0 auto trims the angle on the source's own mean, as `rhoguide "
+    "generalize` does (docs/robustness.md s.7)")
+
+
 @app.command()
 @friendly_errors
 def campaign(
@@ -111,6 +119,9 @@ def campaign(
     def log(msg: str) -> None:
         if not json_out:
             typer.echo(msg, err=True)
+
+    if g is None and file is None and "gram:" in spec.name:
+        log(GRAM_ENTRY_HINT)
 
     try:
         res = api_campaign(
