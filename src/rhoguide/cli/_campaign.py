@@ -120,8 +120,6 @@ def campaign(
         if not json_out:
             typer.echo(msg, err=True)
 
-    if g is None and file is None and "gram:" in spec.name:
-        log(GRAM_ENTRY_HINT)
 
     try:
         res = api_campaign(
@@ -146,6 +144,8 @@ def campaign(
     else:
         _print_table(summary, res.config.estimator, cases, spec.name)
         typer.echo(f"wrote {summary['cases_file']} and {out_dir / 'summary.json'}")
+    if g is None and file is None and "gram:" in spec.name and not json_out:
+        typer.echo(GRAM_ENTRY_HINT, err=True)  # after the run: errors come first, alone
     for w in warnings:
         typer.echo(f"warning: {w}; check --gamma0 and --dispersions", err=True)
     if warnings:
