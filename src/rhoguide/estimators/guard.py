@@ -131,27 +131,21 @@ class GuardConfig:
     bias_skill_dense: tuple[float, float] | None = (-0.25, -0.1)
 
     def __post_init__(self) -> None:
-        for name in ("bias_skill", "bias_skill_dense"):
+        for name, low, high in (("bias_z", 0.0, 50.0), ("bias_skill", -5.0, 5.0),
+                                ("bias_skill_dense", -5.0, 5.0)):
             value = getattr(self, name)
-            if value is None:
+            if value is None and name != "bias_z":
                 continue
             try:
-                s0, s1 = (float(v) for v in value)
+                a, b = (float(v) for v in value)
             except (TypeError, ValueError):
-                raise ConfigError(f"guard.{name} = {value!r}: expected two numbers (s0, s1) "
-                                  "or null") from None
-            if not -5.0 <= s0 < s1 <= 5.0:
-                raise ConfigError(f"guard.{name} = {value!r}: needs -5 <= s0 < s1 <= 5")
-            object.__setattr__(self, name, (s0, s1))  # a JSON list -> the tuple
+                raise ConfigError(f"guard.{name} = {value!r}: expected two numbers (lo, hi)"
+                                  + ("" if name == "bias_z" else " or null")) from None
+            if not low <= a < b <= high:
+                raise ConfigError(f"guard.{name} = {value!r}: needs {low:g} <= lo < hi <= "
+                                  f"{high:g}")
+            object.__setattr__(self, name, (a, b))  # a JSON list -> the tuple
         check_range("guard.bias_gain_significant", self.bias_gain_significant, 0.0, 2.0)
-        try:
-            z0, z1 = (float(v) for v in self.bias_z)
-        except (TypeError, ValueError):
-            raise ConfigError(f"guard.bias_z = {self.bias_z!r}: expected two numbers "
-                              "(z0, z1)") from None
-        if not 0.0 <= z0 < z1 <= 50.0:
-            raise ConfigError(f"guard.bias_z = {self.bias_z!r}: needs 0 <= z0 < z1 <= 50")
-        object.__setattr__(self, "bias_z", (z0, z1))  # a JSON list -> the tuple
         check_range("guard.bias_gain", self.bias_gain, 0.0, 2.0)
         check_range("guard.bias_weight", self.bias_weight, 1e-3, 1.0)
         check_range("guard.bias_deadzone", self.bias_deadzone, 0.0, 5.0)
@@ -303,19 +297,12 @@ class DensityGuard:
                                BIAS_SD)
                 w = np.clip((np.abs(self.bias) / sd - z0) / (z1 - z0), 0.0, 1.0)
                 if c.bias_skill is not None:
-                    s0, s1 = c.bias_skill
-                    d = self.skill[0, 0] - self.skill[0, 1]
-                    ws = np.clip((d - s0) / (s1 - s0), 0.0, 1.0)
-                    w = w * np.where(self.scored >= _MIN_SCORED, ws, 0.0)
+                    w = w * self._skill_weight(c.bias_skill)
                 g = c.bias_gain + (gs - c.bias_gain) * w
             if c.bias_skill_dense is not None:
                 # where the primary forecasts too dense, no correction while the fallback
                 # forecasts much worse (a column whose deviation shrinks toward the ground)
-                s0, s1 = c.bias_skill_dense
-                d = self.skill[0, 0] - self.skill[0, 1]
-                wd = np.where(self.scored >= _MIN_SCORED,
-                              np.clip((d - s0) / (s1 - s0), 0.0, 1.0), 0.0)
-                g = g * np.where(self.bias > 0.0, wd, 1.0)
+                g = g * np.where(self.bias > 0.0, self._skill_weight(c.bias_skill_dense), 1.0)
             shift = g * np.sign(self.bias) * np.maximum(np.abs(self.bias) - c.bias_deadzone,
                                                         0.0)
             primary = OnboardDensity(primary.log_density - shift[:, None],
@@ -329,6 +316,15 @@ class DensityGuard:
             drag_scale=np.where(f, fallback.drag_scale, primary.drag_scale),
             grid=primary.grid,
         )
+
+    def _skill_weight(self, gate: tuple[float, float]) -> np.ndarray:
+        """Per case, clip((d - s0) / (s1 - s0), 0, 1) with d = skill(primary) -
+        skill(fallback) at lead ``lag`` and (s0, s1) = ``gate``; 0 before the skill comparison
+        has scored ``_MIN_SCORED`` checks."""
+        s0, s1 = gate
+        d = self.skill[0, 0] - self.skill[0, 1]
+        return np.where(self.scored >= _MIN_SCORED, np.clip((d - s0) / (s1 - s0), 0.0, 1.0),
+                        0.0)
 
     def diagnostics(self) -> dict[str, np.ndarray]:
         """Per-case counters: trips, steps flown on the fallback, steps checked, largest
