@@ -349,6 +349,21 @@ def test_bad_executor_arguments(tmp_path):
                          chunk_fn=fake_chunk, **kw)
 
 
+def test_a_bad_start_method_is_named(tmp_path, monkeypatch):
+    """$RHOGUIDE_START_METHOD outside fork / spawn / forkserver: a ConfigError that names the
+    variable and the allowed methods, before any work."""
+    from rhoguide.campaign.executors import START_METHOD_ENV, start_method
+
+    monkeypatch.setenv(START_METHOD_ENV, "threads")
+    with pytest.raises(ConfigError, match=f"{START_METHOD_ENV}='threads' is not one of .*spawn"):
+        run_campaign(_config(tmp_path, cases=8, chunk_size=1), tmp_path / "out",
+                     backend="local", workers=2, progress=False, chunk_fn=fake_chunk)
+    monkeypatch.setenv(START_METHOD_ENV, "spawn")
+    assert start_method() == "spawn"
+    monkeypatch.delenv(START_METHOD_ENV)
+    assert start_method() == ("fork" if sys.platform.startswith("linux") else "spawn")
+
+
 def test_config_validation():
     for kw in ({"cases": 0}, {"cases": -3}, {"chunk_size": 0}, {"seed": -1},
                {"gamma0": 0.5}, {"dispersions": "nope"}, {"estimator": ""}):
@@ -501,18 +516,23 @@ def test_cli_end_to_end(tmp_path):
         assert len(rb.stderr.strip().splitlines()) == 1
 
 
-def test_real_campaign_identical_serially_in_processes_and_on_dask(tmp_path):
+def test_real_campaign_identical_serially_in_processes_and_on_dask(tmp_path, monkeypatch):
     """The acceptance check of the campaign issue on the real simulator: a small noisy
     fading-memory campaign (noise seeds and filter state exercised) gives bit-identical
-    per-case results with --workers 1, --workers 2 and a real dask LocalCluster."""
-    cfg = CampaignConfig(estimator="fading-memory", cases=8, seed=5, chunk_size=3, noise=True)
+    per-case results serially, in two forked and two spawned local worker processes (8
+    chunks: enough for the local backend to start both) and on a real dask LocalCluster."""
+    from rhoguide.campaign.executors import START_METHOD_ENV
+
+    cfg = CampaignConfig(estimator="fading-memory", cases=8, seed=5, chunk_size=1, noise=True)
     runs = {}
     for tag, kw in (("serial", {"backend": "serial"}),
-                    ("local", {"backend": "local", "workers": 2}),
+                    ("fork", {"backend": "local", "workers": 2}),
+                    ("spawn", {"backend": "local", "workers": 2}),
                     ("dask", {"backend": "dask", "workers": 2})):
+        monkeypatch.setenv(START_METHOD_ENV, tag if tag in ("fork", "spawn") else "")
         runs[tag] = run_campaign(cfg, tmp_path / tag, progress=False, **kw).dataset
     assert (runs["serial"]["status"].values == 0).all()
-    for tag in ("local", "dask"):
+    for tag in ("fork", "spawn", "dask"):
         for var in ("range_to_go_m", "crossrange_m", "miss_m", "peak_load_g", "status"):
             np.testing.assert_array_equal(runs["serial"][var].values, runs[tag][var].values,
                                           err_msg=f"{var} differs between serial and {tag}")

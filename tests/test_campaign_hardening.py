@@ -142,10 +142,13 @@ print("done", flush=True)
 
 
 def _child(tmp_path: Path, seed: int, out: Path, go: Path, cases: int = 6,
-           backend: str = "serial", sleep: str = "1", pids: Path | None = None):
+           backend: str = "serial", sleep: str = "1", pids: Path | None = None,
+           start_method: str | None = None):
     script = _CHILD.format(tests=str(TESTS), go=str(go), cases=cases, seed=seed, out=str(out),
                            backend=backend)
     env = {**os.environ, "RHOGUIDE_FAKE_SLEEP": sleep}
+    if start_method is not None:
+        env["RHOGUIDE_START_METHOD"] = start_method
     if pids is not None:
         env["RHOGUIDE_FAKE_PIDS"] = str(pids)
     return subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
@@ -321,15 +324,18 @@ def _record_pid() -> None:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_sigkilled_driver_leaves_no_orphan_workers(tmp_path):
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_sigkilled_driver_leaves_no_orphan_workers(tmp_path, method):
     go, pids_dir = tmp_path / "go", tmp_path / "pids"
     go.touch()
     proc = _child(tmp_path, 1, tmp_path / "out", go, cases=40, backend="local", sleep="30",
-                  pids=pids_dir)
+                  pids=pids_dir, start_method=method)
     workers = _wait_for_pids(pids_dir, 2)
     assert all(_alive(w) for w in workers)
-    family = _processes_with_env(f"RHOGUIDE_FAKE_PIDS={pids_dir}")  # + resource tracker
-    assert set(workers) <= set(family) and proc.pid in family and len(family) >= 4
+    # the driver and its two workers (spawn also starts multiprocessing's resource tracker)
+    family = _processes_with_env(f"RHOGUIDE_FAKE_PIDS={pids_dir}")
+    assert set(workers) <= set(family) and proc.pid in family
+    assert len(family) >= (4 if method == "spawn" else 3)
     proc.kill()  # SIGKILL: the driver cannot clean up
     proc.communicate(timeout=30)
     t0 = time.monotonic()
@@ -340,10 +346,14 @@ def test_sigkilled_driver_leaves_no_orphan_workers(tmp_path):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_sigterm_is_handled_like_sigint(tmp_path):
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_sigterm_is_handled_like_sigint(tmp_path, method):
+    """SIGTERM to the driver: its workers stop too, under either start method (a forked
+    worker has the driver's handlers reset to the defaults)."""
     go, pids_dir, out = tmp_path / "go", tmp_path / "pids", tmp_path / "out"
     go.touch()
-    proc = _child(tmp_path, 1, out, go, cases=40, backend="local", sleep="0.3", pids=pids_dir)
+    proc = _child(tmp_path, 1, out, go, cases=40, backend="local", sleep="0.3", pids=pids_dir,
+                  start_method=method)
     workers = _wait_for_pids(pids_dir, 2)
     deadline = time.monotonic() + 60
     while len(storage.finished_chunks(out)) < 2 and time.monotonic() < deadline:

@@ -30,9 +30,11 @@ from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["keep_workers", "kept_workers", "report_ready", "run_local", "spawn"]
+__all__ = ["LocalPlan", "keep_workers", "kept_workers", "open_pool", "report_ready", "run_local",
+           "spawn"]
 
 
 class _Pool:
@@ -147,25 +149,45 @@ def _pool_for(n_proc: int,
     return pool, kept
 
 
-def run_local(tasks: Sequence[Any], fn: Callable[[Any], Any],
-              handle: Callable[[Any, Any], None], workers: int, stop: Any,
-              start_pool: Callable[[int], tuple[ProcessPoolExecutor, Any]],
-              failed: Callable[[Any, BaseException], Exception]) -> None:
-    """Run ``fn`` on every task in ``workers`` processes, the driver's thread flying chunks
-    until every process is ready; ``handle(task, result)`` in the driver as each finishes,
-    in chunk order among those that finish together.
+@dataclass
+class LocalPlan:
+    """The processes a local campaign uses, chosen and started by :func:`open_pool` before
+    the driver starts any thread of its own (a ``fork`` start then copies a driver with one
+    thread): ``pool`` (None: the driver's thread flies every chunk), whether it is the kept
+    one, and how many of its processes this campaign uses."""
+
+    pool: _Pool | None
+    kept: bool
+    n_proc: int
+
+
+def open_pool(n_tasks: int, workers: int,
+              start_pool: Callable[[int], tuple[ProcessPoolExecutor, Any]]) -> LocalPlan:
+    """The :class:`LocalPlan` of a campaign of ``n_tasks`` chunks on ``workers`` processes.
 
     ``start_pool(n)`` starts a pool of ``n`` processes (a process starts on a submit: one
     :func:`spawn` each, inside whatever environment ``start_pool`` sets) whose initializer
-    ends with :func:`report_ready`, and returns it with the queue it reports to.
-    ``stop.check()`` raises KeyboardInterrupt when a signal asked to stop; ``failed(task,
-    exc)`` builds the exception raised for a chunk that raised."""
-    todo = deque(sorted(tasks, key=lambda t: t.chunk))
-    n_proc = min(workers, len(tasks))
+    ends with :func:`report_ready`, and returns it with the queue it reports to."""
+    n_proc = min(workers, n_tasks)
     have_kept = _Kept.depth > 0 and _Kept.pool is not None and _Kept.pool.size >= n_proc
     if not have_kept:
-        n_proc = min(n_proc, len(tasks) // CHUNKS_PER_STARTED_WORKER)
+        n_proc = min(n_proc, n_tasks // CHUNKS_PER_STARTED_WORKER)
     pool, kept = _pool_for(n_proc, start_pool)
+    return LocalPlan(pool, kept, n_proc)
+
+
+def run_local(tasks: Sequence[Any], fn: Callable[[Any], Any],
+              handle: Callable[[Any, Any], None], plan: LocalPlan, stop: Any,
+              failed: Callable[[Any, BaseException], Exception]) -> None:
+    """Run ``fn`` on every task in the processes of ``plan`` (:func:`open_pool`), the
+    driver's thread flying chunks until every process is ready; ``handle(task, result)`` in
+    the driver as each finishes, in chunk order among those that finish together.
+
+    ``stop.check()`` raises KeyboardInterrupt when a signal asked to stop; ``failed(task,
+    exc)`` builds the exception raised for a chunk that raised. The plan's own pool (not a
+    kept one) is stopped at the end, and a kept one after an error."""
+    todo = deque(sorted(tasks, key=lambda t: t.chunk))
+    pool, kept, n_proc = plan.pool, plan.kept, plan.n_proc
     running: dict[Future, Any] = {}  # future -> task, the driver's thread's included
     driver: Future | None = None
     finished: list[tuple[Future, Any]] = []

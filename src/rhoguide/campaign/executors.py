@@ -12,8 +12,9 @@ reproduction).
 
 Worker processes run single-threaded numerical libraries (``NUMBA_NUM_THREADS``,
 ``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``, ``OPENBLAS_NUM_THREADS`` = 1, torch and numba set to one
-thread), so K workers use K cores. Local processes use the ``spawn`` start method, which is
-safe with numba and torch thread pools.
+thread), so K workers use K cores. Local processes are forked on Linux (started with the
+driver's imports, before the driver starts a thread of its own) and spawned elsewhere;
+``$RHOGUIDE_START_METHOD`` overrides it (:func:`start_method`).
 
 On KeyboardInterrupt (SIGINT, and SIGTERM, which the driver handles the same way) pending
 work is cancelled, shards already written are kept, and :class:`CampaignInterrupted` is
@@ -118,24 +119,31 @@ def _init_local_worker(driver_pid: int, warm: str | None = None, ready: Any = No
 
     (Not for Dask workers: a nanny may start them from a short-lived thread, whose exit
     would fire PR_SET_PDEATHSIG; Dask's nanny supervises its workers itself.)"""
-    import importlib
-
     _die_with_parent(driver_pid)
+    _default_signals()
     _init_worker()
-    for name in (warm, "rhoguide.simulation"):
-        if name:
-            try:
-                importlib.import_module(name)
-            except ImportError:  # the task's own unpickling reports it, with its chunk
-                pass
+    _import_warm(warm)
     if ready is not None:
         _local.report_ready(ready)
 
 
+def _default_signals() -> None:
+    """SIGINT and SIGTERM as in a fresh process: a forked worker inherits the driver's
+    handlers (``_Interrupt``), under which ``terminate()`` would not stop it."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _init_worker() -> None:
-    """Single-threaded numerics inside a worker process."""
+    """Single-threaded numerics inside a worker process (a forked one has its libraries
+    loaded already: OpenBLAS is set through its C API, ``dynamics.threads``)."""
+    from rhoguide.dynamics.threads import set_blas_threads
+
     for k in _THREAD_ENV:
         os.environ[k] = "1"
+    set_blas_threads(1)
     if "numba" in sys.modules:
         try:
             sys.modules["numba"].set_num_threads(1)
@@ -241,6 +249,7 @@ def execute(
     total_cases: int | None = None,
     done_cases: int = 0,
     resume_hint: str = "rerun with --resume",
+    warm: Callable[[], object] | None = None,
 ) -> None:
     """Run ``fn`` on every task; call ``on_result(task, ds)`` in the driver as each finishes.
 
@@ -253,6 +262,9 @@ def execute(
         scheduler: address of a running Dask scheduler (``dask`` only).
         progress: show a rich progress bar on stderr.
         total_cases / done_cases: for the progress bar (cases in the whole campaign / done).
+        warm: called once in the driver before a forked local pool starts, so that every
+            worker inherits what it loads (numba's compiled functions: about 1 s of CPU
+            each process would otherwise spend on its own); its result is dropped.
     """
     if backend not in BACKENDS:
         raise ConfigError(f"--backend {backend!r} is not one of {', '.join(BACKENDS)}")
@@ -270,6 +282,9 @@ def execute(
         bar.advance(task.n_cases)
         stop.check()
 
+    # the local processes start before the progress bar's thread (and the driver's own), so
+    # that a fork copies a driver with one thread
+    plan = _open_local(tasks, fn, n_workers, warm) if backend == "local" and tasks else None
     with _Progress(total, done_cases, progress) as bar, _Interrupt() as stop:
         try:
             if not tasks:
@@ -277,8 +292,9 @@ def execute(
             if backend == "serial":
                 for t in tasks:
                     handle(t, _call(fn, t))
-            elif backend == "local":
-                _run_local(tasks, fn, handle, n_workers, stop)
+            elif plan is not None:
+                mine, plan = plan, None  # run_local stops (or keeps) its pool
+                _local.run_local(tasks, fn, handle, mine, stop, _failed)
             else:
                 _run_dask(tasks, fn, handle, n_workers, scheduler)
         except KeyboardInterrupt:
@@ -287,6 +303,9 @@ def execute(
                 f"interrupted: {len(finished)} of {len(tasks)} chunks of this run finished and "
                 f"are saved, {left} cancelled; {resume_hint} to finish the campaign"
             ) from None
+        finally:
+            if plan is not None and plan.pool is not None and not plan.kept:
+                plan.pool.stop(clean=False)  # run_local never ran (an error before it)
 
 
 def _call(fn: Callable[[Any], xr.Dataset], task: Any) -> xr.Dataset:
@@ -298,11 +317,37 @@ def _call(fn: Callable[[Any], xr.Dataset], task: Any) -> xr.Dataset:
         raise ChunkFailed(f"chunk {task.chunk} failed: {type(exc).__name__}: {exc}") from exc
 
 
+#: Environment variable that names the local backend's start method (``fork``, ``spawn`` or
+#: ``forkserver``), overriding the default (:func:`start_method`).
+START_METHOD_ENV = "RHOGUIDE_START_METHOD"
+_START_METHODS = ("fork", "spawn", "forkserver")
+
+
+def start_method() -> str:
+    """The local backend's process start method: ``$RHOGUIDE_START_METHOD`` if set, else
+    ``fork`` on Linux and ``spawn`` elsewhere.
+
+    A forked worker starts with the driver's imports and loaded numba functions, in about
+    10 ms, against about 3 s of CPU for a spawned one (imports and numba's cache), time that
+    the other worker and the driver lose on a 2-core machine (docs/benchmarks.md). The pool
+    is forked before the driver starts any thread of its own (``execute``); each worker then
+    restores the default signal handlers and sets one thread in its numerical libraries
+    (:func:`_init_local_worker`). ``spawn`` stays the default where ``fork`` is not safe
+    (macOS system libraries, Windows)."""
+    name = os.environ.get(START_METHOD_ENV, "").strip()
+    if not name:
+        return "fork" if sys.platform.startswith("linux") else "spawn"
+    if name not in _START_METHODS or name not in mp.get_all_start_methods():
+        allowed = [m for m in _START_METHODS if m in mp.get_all_start_methods()]
+        raise ConfigError(f"{START_METHOD_ENV}={name!r} is not one of {', '.join(allowed)}")
+    return name
+
+
 def _mp_context() -> mp.context.BaseContext:
-    # spawn, not forkserver: a spawned child inherits the environment at spawn time (so the
-    # thread-count variables reach numpy/numba before they load); a forkserver child inherits
-    # the server's, which may predate them. Both are safe with numba/torch thread pools.
-    return mp.get_context("spawn")
+    # a spawned (or forkserver) child reads the single-thread environment that _start_pool
+    # sets before its libraries load; a forked one has them loaded and is set by its
+    # initializer (_init_local_worker)
+    return mp.get_context(start_method())
 
 
 def _start_pool(workers: int, warm: str | None = None) -> tuple[ProcessPoolExecutor, Any]:
@@ -327,12 +372,32 @@ def _failed(task: Any, exc: BaseException) -> ChunkFailed:
     return ChunkFailed(f"chunk {task.chunk} failed: {type(exc).__name__}: {exc}")
 
 
-def _run_local(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset],
-               handle: Callable[[Any, xr.Dataset], None], workers: int,
-               stop: _Interrupt) -> None:
-    warm = getattr(fn, "__module__", None)
-    _local.run_local(tasks, fn, handle, workers, stop,
-                     lambda n: _start_pool(n, warm if warm != "__main__" else None), _failed)
+def _open_local(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset], workers: int,
+                warm: Callable[[], object] | None = None) -> _local.LocalPlan:
+    module = getattr(fn, "__module__", None)
+    module = module if module != "__main__" else None
+
+    def start(n: int) -> tuple[ProcessPoolExecutor, Any]:
+        if start_method() == "fork":  # once, here: every forked worker inherits them
+            _import_warm(module)
+            if warm is not None:
+                warm()
+        return _start_pool(n, module)
+
+    return _local.open_pool(len(tasks), workers, start)
+
+
+def _import_warm(warm: str | None) -> None:
+    """Import module ``warm`` (the chunk function's) and the simulator, as a worker does
+    before it reports ready; an ImportError is left to the task's own unpickling."""
+    import importlib
+
+    for name in (warm, "rhoguide.simulation"):
+        if name:
+            try:
+                importlib.import_module(name)
+            except ImportError:
+                pass
 
 
 def _run_dask(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset],

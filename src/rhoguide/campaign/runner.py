@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -135,6 +135,16 @@ def run_chunk(task: ChunkTask) -> xr.Dataset:
     if missions is not None and vehicles is not None:
         ds = ds.assign(entry_dataset(missions, vehicles).variables)
     return _with_attrs(ds, cfg)
+
+
+def _warm_flight(tasks: Sequence[ChunkTask]) -> Callable[[], object] | None:
+    """A one-case flight of the campaign's first chunk (its result dropped): what the
+    local backend runs in the driver before it forks its workers, so that they start with
+    the numba functions and the estimator's code loaded."""
+    if not tasks:
+        return None
+    first = tasks[0]
+    return lambda: run_chunk(dataclasses.replace(first, stop=first.start + 1))
 
 
 def _with_attrs(ds: xr.Dataset, cfg: CampaignConfig) -> xr.Dataset:
@@ -281,6 +291,7 @@ def run_campaign(
                  for t in chunk_tasks(config, skip=done)]
 
         def on_result(task: ChunkTask, ds: xr.Dataset) -> None:
+            prefetch()  # the workers are started: merge's imports load beside them
             got = np.asarray(ds["case_index"].values)
             if not np.array_equal(got, np.arange(task.start, task.stop)):
                 raise RuntimeError(f"chunk {task.chunk} returned cases {got.tolist()[:5]}..., "
@@ -290,11 +301,13 @@ def run_campaign(
         done_cases = sum(min(config.chunk_size, config.cases - c * config.chunk_size)
                          for c in done if c < config.n_chunks)
         try:
-            with _workers_skip_main(chunk_fn) if backend != "serial" else nullcontext():
+            with (storage.writer_prefetched() as prefetch,
+                  _workers_skip_main(chunk_fn) if backend != "serial" else nullcontext()):
                 execute(tasks, chunk_fn, on_result, backend=backend, workers=workers,
                         scheduler=scheduler, progress=progress, total_cases=config.cases,
                         done_cases=done_cases,
-                        resume_hint=f"rerun the same command with --resume (--out {out})")
+                        resume_hint=f"rerun the same command with --resume (--out {out})",
+                        warm=_warm_flight(tasks) if chunk_fn is run_chunk else None)
         except ConfigError:  # refused before any work (e.g. no scheduler): leave no campaign
             if fresh and not storage.finished_chunks(out):
                 for name in (storage.CONFIG_FILE, ENVIRONMENT_FILE):

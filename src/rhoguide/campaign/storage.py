@@ -38,6 +38,7 @@ import json
 import os
 import re
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -367,6 +368,43 @@ def verify_shards(out_dir: Path, chunks: set[int], stored: Mapping[str, Any],
             )
         ok.add(c)
     return ok
+
+
+_prefetching: list[threading.Thread] = []
+
+
+@contextmanager
+def writer_prefetched() -> Iterator[Callable[[], None]]:
+    """A ``start()`` that imports, in a daemon thread of the driver, what xarray's netCDF
+    writer imports on its first call, so that :func:`merge` does not wait for it: xarray
+    asks Dask for the active scheduler, which imports ``dask.distributed`` (0.7 s of a
+    5000-case campaign's 10 s on a 2-core machine, docs/benchmarks.md). The thread is
+    joined when the block ends, so no campaign forks its workers beside it."""
+
+    def start() -> None:
+        if _prefetching or "distributed" in sys.modules:
+            return
+        import importlib
+        import importlib.util
+
+        if importlib.util.find_spec("distributed") is None:
+            return
+
+        def load() -> None:
+            try:
+                importlib.import_module("distributed")
+            except Exception:  # noqa: BLE001 - merge imports it again and reports
+                pass
+
+        t = threading.Thread(target=load, name="rhoguide-prefetch-writer", daemon=True)
+        _prefetching.append(t)
+        t.start()
+
+    try:
+        yield start
+    finally:
+        while _prefetching:
+            _prefetching.pop().join()
 
 
 def merge(out_dir: Path, summarize: Callable[[xr.Dataset], Mapping[str, Any]] | None = None,

@@ -32,7 +32,7 @@ GUIDANCE_FAILURE = 4
 NUMERICAL_FAILURE = 5
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def interp_log(row, h0, dh, h):
     """Linear interpolation of one table row at h, linear extrapolation off the ends (the
     same as ``simulation._row_interp``: the last interval beyond the top, the first below);
@@ -51,7 +51,7 @@ def interp_log(row, h0, dh, h):
     return row[i] + f * (row[i + 1] - row[i])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _derivative(x, cos_sigma, sin_sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, out, aero):
     """Rates of one state at the bank angle whose cosine and sine are given (the bank is held
     over an RK4 step, so its step computes them once)."""
@@ -84,7 +84,7 @@ def _derivative(x, cos_sigma, sin_sigma, row, h0, dh, inv2beta, ld, mu, rp, omeg
     out[5] = g * pz + aero[2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rk4(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, dt, xn, k1, k2, k3, k4, tmp, aero):
     c, sn = math.cos(sigma), math.sin(sigma)
     _derivative(x, c, sn, row, h0, dh, inv2beta, ld, mu, rp, omega, k1, aero)
@@ -101,14 +101,14 @@ def _rk4(x, sigma, row, h0, dh, inv2beta, ld, mu, rp, omega, dt, xn, k1, k2, k3,
         xn[j] = x[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _energy(x, rp, vscale2):
     rn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
     v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
     return rp / rn - 0.5 * v2 / vscale2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _step_samples(x, row, h0, dh, inv2beta, load_factor, rp, kq):
     """Of one state, from one density lookup: the sensed aerodynamic load [m/s^2] (drag and
     lift together: drag times ``load_factor`` = sqrt(1 + (L/D)^2)), the Sutton-Graves
@@ -121,7 +121,7 @@ def _step_samples(x, row, h0, dh, inv2beta, load_factor, rp, kq):
     return load, kq * math.sqrt(rho) * v2 * math.sqrt(v2), 0.5 * rho * v2, rn - rp
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def propagate_kernel(
     x, sigma, status, logtab, h0, dh, inv2betas, lds, dt, nsub, e_final, h_floor, h_ceiling,
     peak_load, t, t_final, t_max, mu, rp, omega, vscale2, kq, peak_heat, heat_load, peak_q,

@@ -19,12 +19,12 @@ from rhoguide.constants import GAMMA_MARS, R_MARS
 from rhoguide.dynamics.eom import interp_log
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _clip1(v):
     return -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def measure_kernel(x, sigma, rows, logrho, logp, sound, h0, dh, twobeta, lds, rp, gamma, out):
     """Fill ``out[i]`` (10 features) for every case index ``i`` in ``rows`` from the
     Mars-fixed state ``x[i]``, bank ``sigma[i]``, case i's tables (natural log of density

@@ -22,7 +22,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["blas_threads", "single_blas_thread"]
+__all__ = ["blas_threads", "set_blas_threads", "single_blas_thread"]
 
 _PREFIXES = ("openblas", "scipy_openblas")
 _SUFFIXES = ("", "64_", "_64")
@@ -70,6 +70,19 @@ def blas_threads() -> list[int]:
     if _libs is None:
         _libs = _find()
     return [int(get()) for get, _ in _libs]
+
+
+def set_blas_threads(n: int) -> None:
+    """Set every OpenBLAS loaded in this process to ``n`` threads (a worker process's
+    setting, for good; :func:`single_blas_thread` for a block)."""
+    global _libs
+    if n < 1:
+        raise ValueError(f"BLAS threads = {n} must be >= 1")
+    with _lock:
+        if _libs is None:
+            _libs = _find()
+        for _, put in _libs:
+            put(n)
 
 
 @contextmanager

@@ -36,13 +36,13 @@ SKIP_Z = -1.0
 GROUND_Z = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _bank_cos(e, sig0, e0, ef, sigf):
     """cos of the FNPEG bank magnitude at energy e (paper eq. 13)."""
     return math.cos(sig0 + (e - e0) / (ef - e0) * (sigf - sig0))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _planar_rates(e, r, gam, cos_sig, row, h0, dh, kl, kd, ld, k_drag, rp, out):
     """Energy rates of (r, gamma, s) and the drag (out[3]) at energy e, with the bank's
     cosine ``cos_sig`` there (``_bank_cos``; the two mid-step stages of RK4 share it)."""
@@ -62,7 +62,7 @@ def _planar_rates(e, r, gam, cos_sig, row, h0, dh, kl, kd, ld, k_drag, rp, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _planar_rk4(e, y, de, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, k1, k2, k3,
                 k4):
     """One RK4 step of de from (e, y = [r, gamma, s]) given k1, the rates at its start; y is
@@ -84,7 +84,7 @@ def _planar_rk4(e, y, de, sig0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, r
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def predict_planar(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
                    de_max, h_max):
     """Predicted range-to-go z [rad] at ef for initial bank magnitude sig0 [rad]."""
@@ -92,7 +92,7 @@ def predict_planar(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_
                                k_drag, rp, de_max, de_max, 0.0, h_max)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def predict_planar_drag(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
                         de_fine, de_max, drag_ref, h_max):
     """``predict_planar`` with the drag-scaled step of ``_rot_segment_drag``: each RK4 step is
@@ -138,7 +138,7 @@ def predict_planar_drag(sig0, r0, gam0, s0, e0, ef, sigf, row, h0, dh, kl, kd, l
     return y[2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rot_rates(e, y, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w, out):
     r, lat, v, gam, psi = y[0], y[2], y[3], y[4], y[5]
     sig = sgn * (sig0 + (e - e0) / (ef - e0) * (sigf - sig0))
@@ -169,7 +169,7 @@ def _rot_rates(e, y, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, r
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rot_segment(y, e, e_end, n, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
                  w, rmax, t, k1, k2, k3, k4):
     """RK4 of the rotating equations from e to e_end in n steps, bank sign sgn, magnitude
@@ -202,7 +202,7 @@ def _rot_segment(y, e, e_end, n, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, l
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def propagate_rotating(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, kl, kd, ld,
                        k_drag, rp, w, de_max, h_max, y):
     """Rotation-aware prediction with a bank-sign schedule: sign ``sgn`` from ``e_start`` to
@@ -235,7 +235,7 @@ def propagate_rotating(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh,
                         k_drag, rp, w, rmax, t, k1, k2, k3, k4)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def target_components(y, lon_t, lat_t):
     """(along, cross) [rad] of the target relative to the state y, in the frame of the
     heading y[5]: along > 0 target ahead; cross > 0 vehicle right of the target's line."""
@@ -250,7 +250,7 @@ def target_components(y, lon_t, lat_t):
     return ang * math.cos(az - psi), ang * math.sin(psi - az)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def predict_rotating_planned(sig0, sgn, e_rev, y0, e0, ef, sigf, row, h0, dh, kl, kd, ld,
                              k_drag, rp, w, lon_t, lat_t, de_max, h_max):
     """``predict_rotating`` with a planned reversal at ``e_rev`` (see propagate_rotating)."""
@@ -263,7 +263,7 @@ def predict_rotating_planned(sig0, sgn, e_rev, y0, e0, ef, sigf, row, h0, dh, kl
     return GROUND_Z + z if code == 2 else z
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def predict_rotating(sig0, sgn, y0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w,
                      lon_t, lat_t, de_max, h_max):
     """Rotation-aware prediction; y0 = (r~, lon, lat, V~, gamma, psi). Returns the along-track
@@ -272,7 +272,7 @@ def predict_rotating(sig0, sgn, y0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_dra
                                     ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _predict(model, sig0, sgn, e_rev, y0, s0, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag,
              rp, w, lon_t, lat_t, de_max, h_max, de_coarse, drag_ref):
     if model == 0:
@@ -282,7 +282,7 @@ def _predict(model, sig0, sgn, e_rev, y0, s0, e0, ef, sigf, row, h0, dh, kl, kd,
                                     k_drag, rp, w, lon_t, lat_t, de_max, h_max)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve_batch(idx, sig_guess, sgn, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, kd, ld, k_drag,
                 rp, w, lon_t, lat_t, de_max, h_max, model, stop_rule, tol, max_iter, fd_step,
                 out_sig, out_z, out_npred, out_flag):
@@ -296,7 +296,7 @@ def solve_batch(idx, sig_guess, sgn, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, k
                         0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, kd,
                         ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, model, stop_rule, tol,
                         max_iter, fd_step, out_sig, out_z, out_npred, out_flag, dz_mem,
@@ -390,7 +390,7 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
         dz_mem[i] = dz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rot_segment_drag(y, e, e_end, de_fine, de_max, drag_ref, sig0, sgn, e0, ef, sigf, row, h0,
                       dh, kl, kd, ld, k_drag, rp, w, rmax, t, k1, k2, k3, k4):
     """``_rot_segment`` with a step set by the drag: de = de_fine D / drag_ref, within
@@ -416,7 +416,7 @@ def _rot_segment_drag(y, e, e_end, de_fine, de_max, drag_ref, sig0, sgn, e0, ef,
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def propagate_lateral(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, kl, kd, ld,
                       k_drag, rp, w, de_fine, de_max, drag_ref, h_max, y):
     """``propagate_rotating`` (the same equations, sign schedule and magnitude profile) with
@@ -447,7 +447,7 @@ def propagate_lateral(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, 
                              row, h0, dh, kl, kd, ld, k_drag, rp, w, rmax, t, k1, k2, k3, k4)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cross_at(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w,
               lon_t, lat_t, de_fine, de_max, drag_ref, h_max, y):
     code = propagate_lateral(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld,
@@ -458,7 +458,7 @@ def _cross_at(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld, k_
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def lateral_batch(idx, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, ld, k_drag, rp,
                   w, lon_t, lat_t, de_max, h_max, hold, iters, out_rev, out_hold, out_erev,
                   out_npred, de_fine=0.005, drag_ref=0.0):
