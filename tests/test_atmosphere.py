@@ -153,6 +153,21 @@ def test_sigma_and_split_transform() -> None:
     np.testing.assert_allclose(inverse_split_deviation(split_deviation(z, s, 2.0), s, 2.0), z)
 
 
+def test_the_compiled_split_rule_is_the_array_rule() -> None:
+    """``split_deviation_scalar`` (compiled loops: the ``ideal`` estimator's rows) gives the
+    same value as ``split_deviation`` on both branches and both clips, bit for bit: the same
+    IEEE operations in the same order."""
+    from rhoguide.atmosphere.mars import split_deviation_scalar
+
+    rng = np.random.default_rng(3)
+    z = np.concatenate([rng.normal(0.0, 3.0, 400), [0.0, -0.0, 50.0, -50.0]])
+    s = rng.uniform(0.02, 0.45, z.size)
+    rp = rng.choice([0.0, 0.5, 1.0, 2.0, 3.0], z.size)
+    want = np.array([split_deviation(a, b, c) for a, b, c in zip(z, s, rp, strict=True)])
+    got = np.array([split_deviation_scalar(a, b, c) for a, b, c in zip(z, s, rp, strict=True)])
+    np.testing.assert_array_equal(got, want)
+
+
 @pytest.mark.parametrize(
     "kwargs, field",
     [

@@ -12,10 +12,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike
 
 from rhoguide.atmosphere.base import CORRELATION_LENGTH, AltitudeGrid, AtmosphereTable
-from rhoguide.atmosphere.mars import RPSCALE_MAX, relative_sigma, split_deviation
+from rhoguide.atmosphere.mars import (
+    RPSCALE_MAX,
+    relative_sigma,
+    split_deviation,
+    split_deviation_scalar,
+)
 from rhoguide.errors import check_range, check_seed
 
 
@@ -66,6 +72,31 @@ def conditional_density(
         ref = ExponentialAtmosphere()
         pred = np.log(ref.density(h)) + table.log_density(hv) - np.log(ref.density(hv))
     return np.exp(np.where(below, pred, truth))
+
+
+@njit(cache=True, nogil=True)
+def conditional_log_rows(rows, truth_rows, mean_rows, sigma_rows, z, rpscale, corr, lowest,
+                         todo, grid, z_start, z_step):  # pragma: no cover - compiled
+    """:func:`conditional_density` (its perturbation case), for many cases at once, in place:
+    for each case ``c`` in ``todo``, row ``rows[c]`` (ln rho on ``grid``) becomes the truth
+    ``truth_rows[c]`` at and above ``lowest[c]`` and below it ln(mean) + ln(1 + x), x the
+    split deviation of z(h_v) exp(-|h_v - h| / L) (``mean_rows``, ``sigma_rows`` on ``grid``;
+    ``z`` on the truth's grid, first altitude ``z_start``, step ``z_step``; ``rpscale``,
+    ``corr``: per case). The ``ideal`` estimator's step (``estimators.classical``)."""
+    n_z = z.shape[1]
+    for k in range(todo.shape[0]):
+        c = todo[k]
+        hv = lowest[c]
+        u = min(max((hv - z_start) / z_step, 0.0), n_z - 1.0)
+        i = min(int(math.floor(u)), n_z - 2)
+        zv = z[c, i] + (u - i) * (z[c, i + 1] - z[c, i])
+        for j in range(grid.shape[0]):
+            if grid[j] < hv:
+                x = split_deviation_scalar(zv * math.exp(-abs(hv - grid[j]) / corr[c]),
+                                           sigma_rows[c, j], rpscale[c])
+                rows[c, j] = mean_rows[c, j] + math.log1p(x)
+            else:
+                rows[c, j] = truth_rows[c, j]
 
 
 def ideal_relative_error(

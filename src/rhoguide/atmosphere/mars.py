@@ -87,6 +87,14 @@ def split_deviation(z: ArrayLike, sigma: ArrayLike, rpscale: float) -> np.ndarra
     return np.clip(x, CLIP_LOW - 1.0, CLIP_HIGH - 1.0)
 
 
+@njit(cache=True, nogil=True)
+def split_deviation_scalar(z: float, sigma: float, rpscale: float) -> float:
+    """:func:`split_deviation` of one value, for compiled loops (the same rule and clip;
+    tested equal)."""
+    x = rpscale * z * (sigma if z >= 0.0 else sigma / (1.0 + sigma))
+    return min(max(x, CLIP_LOW - 1.0), CLIP_HIGH - 1.0)
+
+
 def inverse_split_deviation(x: ArrayLike, sigma: ArrayLike, rpscale: float = 1.0) -> np.ndarray:
     """z from x = rho/mean - 1 (inverse of :func:`split_deviation` away from the clip)."""
     x = np.asarray(x, dtype=float)
@@ -339,7 +347,7 @@ def gauss_markov(
     return _ar1_top_down(e, a, math.sqrt(1.0 - a * a))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ar1_top_down(e: np.ndarray, a: float, b: float) -> np.ndarray:
     """z[-1] = e[-1]; z[i] = a z[i+1] + b e[i] downward (the recursion of ``gauss_markov``)."""
     z = np.empty(e.shape[0])

@@ -10,9 +10,9 @@ from rhoguide.atmosphere import (
     ExponentialAtmosphere,
     conditional_density,
     relative_sigma,
-    split_deviation,
 )
 from rhoguide.atmosphere.base import ONBOARD_GRID
+from rhoguide.atmosphere.conditional import conditional_log_rows
 from rhoguide.atmosphere.exponential import EXPONENTIAL_RHO0, EXPONENTIAL_SCALE_HEIGHT
 from rhoguide.constants import ACTIVATION_LOAD, R_MARS
 from rhoguide.errors import check_range
@@ -156,8 +156,8 @@ class IdealEstimator(Estimator):
                 np.interp(g, tg, t.relative_sigma) if t.relative_sigma is not None
                 else relative_sigma(g) for t in self.truth])
             self._z = np.stack([t.perturbation for t in self.truth])
-            self._rp = np.array([t.rpscale for t in self.truth])[:, None]
-            self._corr = np.array([t.correlation_length for t in self.truth])[:, None]
+            self._rp = np.array([t.rpscale for t in self.truth], dtype=float)
+            self._corr = np.array([t.correlation_length for t in self.truth], dtype=float)
 
     def update(self, measurements: np.ndarray, active: np.ndarray) -> None:
         h = measurements[:, 0] - R_MARS
@@ -167,17 +167,10 @@ class IdealEstimator(Estimator):
         g = ONBOARD_GRID.values
         todo = np.flatnonzero(np.isfinite(self.lowest) & (self.lowest != self._h_at))
         if todo.size and self._batched:
-            hv = self.lowest[todo]
             tg = self._tgrid
-            u = np.clip((hv - tg.start) / tg.step, 0.0, tg.count - 1.0)
-            i = np.minimum(np.floor(u).astype(np.intp), tg.count - 2)
-            z = self._z[todo]
-            rows = np.arange(todo.size)
-            zv = z[rows, i] + (u - i) * (z[rows, i + 1] - z[rows, i])
-            decay = np.exp(-np.abs(hv[:, None] - g[None, :]) / self._corr[todo])
-            pred = self._mean_rows[todo] + np.log1p(
-                split_deviation(zv[:, None] * decay, self._sigma_rows[todo], self._rp[todo]))
-            self._rows[todo] = np.where(g[None, :] < hv[:, None], pred, self._truth_rows[todo])
+            conditional_log_rows(self._rows, self._truth_rows, self._mean_rows,
+                                 self._sigma_rows, self._z, self._rp, self._corr, self.lowest,
+                                 todo, g, float(tg.start), float(tg.step))
         elif todo.size:
             for i in todo:
                 self._rows[i] = np.log(conditional_density(self.truth[i], self.lowest[i], g))
