@@ -121,11 +121,13 @@ def _in_thread(fn: Callable[[Any], Any], task: Any) -> Future:
     return fut
 
 
-#: A worker process is started only for every this many chunks of a campaign: a fresh worker
+#: A spawned worker process is started only for every this many chunks of a campaign: it
 #: spends ~3 s of CPU importing before it flies, about 4-6 chunks of 50 cases at 5-15 ms per
 #: case (docs/results.md, issue 14), time that the driver's thread and the other workers lose
 #: on a 2-core machine; a smaller campaign is flown by fewer workers (the driver's thread
-#: alone below this many chunks). A kept pool's ready workers cost nothing and serve any size.
+#: alone below this many chunks). A forked worker starts with the driver's imports and costs
+#: next to nothing: one per chunk (``open_pool``'s ``chunks_per_worker``). A kept pool's
+#: ready workers cost nothing and serve any size.
 CHUNKS_PER_STARTED_WORKER = 4
 
 
@@ -162,8 +164,11 @@ class LocalPlan:
 
 
 def open_pool(n_tasks: int, workers: int,
-              start_pool: Callable[[int], tuple[ProcessPoolExecutor, Any]]) -> LocalPlan:
-    """The :class:`LocalPlan` of a campaign of ``n_tasks`` chunks on ``workers`` processes.
+              start_pool: Callable[[int], tuple[ProcessPoolExecutor, Any]],
+              chunks_per_worker: int = CHUNKS_PER_STARTED_WORKER) -> LocalPlan:
+    """The :class:`LocalPlan` of a campaign of ``n_tasks`` chunks on ``workers`` processes,
+    one process started for every ``chunks_per_worker`` chunks and none for a campaign of
+    one chunk (the driver's thread flies the first chunk while the processes start).
 
     ``start_pool(n)`` starts a pool of ``n`` processes (a process starts on a submit: one
     :func:`spawn` each, inside whatever environment ``start_pool`` sets) whose initializer
@@ -171,7 +176,7 @@ def open_pool(n_tasks: int, workers: int,
     n_proc = min(workers, n_tasks)
     have_kept = _Kept.depth > 0 and _Kept.pool is not None and _Kept.pool.size >= n_proc
     if not have_kept:
-        n_proc = min(n_proc, n_tasks // CHUNKS_PER_STARTED_WORKER)
+        n_proc = min(n_proc, n_tasks // max(1, chunks_per_worker), n_tasks - 1)
     pool, kept = _pool_for(n_proc, start_pool)
     return LocalPlan(pool, kept, n_proc)
 

@@ -384,7 +384,9 @@ def _open_local(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset], workers: 
                 warm()
         return _start_pool(n, module)
 
-    return _local.open_pool(len(tasks), workers, start)
+    forked = start_method() == "fork"
+    return _local.open_pool(len(tasks), workers, start,
+                            1 if forked else _local.CHUNKS_PER_STARTED_WORKER)
 
 
 def _import_warm(warm: str | None) -> None:
