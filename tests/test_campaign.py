@@ -349,6 +349,33 @@ def test_bad_executor_arguments(tmp_path):
                          chunk_fn=fake_chunk, **kw)
 
 
+def numba_chunk(task):
+    """``fake_chunk`` after compiling a new numba function in the process that flies it, as a
+    worker does whose cache lacks a specialisation (a fresh clone)."""
+    from numba import njit
+
+    @njit
+    def plus_one(x):
+        return x + 1.0
+
+    assert plus_one(1.0) == 2.0
+    return fake_chunk(task)
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_local_workers_can_compile(tmp_path, monkeypatch, method):
+    """A worker that compiles (numba re-reads its environment then) flies its chunk under
+    either start method: its NUMBA_NUM_THREADS and numba's config agree (a forked worker
+    inherited the driver's config, read with the driver's own environment)."""
+    from rhoguide.campaign.executors import START_METHOD_ENV
+
+    monkeypatch.setenv(START_METHOD_ENV, method)
+    monkeypatch.delenv("NUMBA_NUM_THREADS", raising=False)
+    res = run_campaign(_config(tmp_path, cases=6, chunk_size=1), tmp_path / "out",
+                       backend="local", workers=2, progress=False, chunk_fn=numba_chunk)
+    np.testing.assert_array_equal(res.dataset["case_index"].values, np.arange(6))
+
+
 def test_a_bad_start_method_is_named(tmp_path, monkeypatch):
     """$RHOGUIDE_START_METHOD outside fork / spawn / forkserver: a ConfigError that names the
     variable and the allowed methods, before any work."""

@@ -145,13 +145,32 @@ def _init_worker() -> None:
         os.environ[k] = "1"
     set_blas_threads(1)
     if "numba" in sys.modules:
-        try:
-            sys.modules["numba"].set_num_threads(1)
-        except Exception:  # noqa: BLE001 - numba may be configured with fewer threads already
-            pass
+        _single_thread_numba(sys.modules["numba"])
     if "torch" in sys.modules:
         torch = sys.modules["torch"]
         torch.set_num_threads(1)
+
+
+def _single_thread_numba(numba: Any) -> None:
+    """numba's config and ``$NUMBA_NUM_THREADS`` in agreement at one thread, in a process
+    that has numba loaded already (a forked worker, a running Dask worker).
+
+    numba re-reads its environment whenever it compiles and refuses a thread count that
+    differs from the one its thread pool was launched with; a forked worker inherits the
+    driver's config (read with the driver's environment) while its own says 1. With no pool
+    launched yet (rhoguide's kernels use none), the config is re-read now; with one launched,
+    the environment keeps the pool's size and one of its threads is used."""
+    try:
+        from numba.core import config
+        from numba.np.ufunc import parallel
+
+        if getattr(parallel, "_is_initialized", False):
+            os.environ["NUMBA_NUM_THREADS"] = str(config.NUMBA_NUM_THREADS)
+            numba.set_num_threads(1)
+        else:
+            config.reload_config()
+    except Exception:  # noqa: BLE001 - another numba layout: leave it as it is
+        pass
 
 
 def _set_thread_env() -> dict[str, str | None]:
