@@ -376,6 +376,32 @@ def test_local_workers_can_compile(tmp_path, monkeypatch, method):
     np.testing.assert_array_equal(res.dataset["case_index"].values, np.arange(6))
 
 
+def test_an_estimator_that_fails_is_reported_as_its_chunk(tmp_path):
+    """A user's estimator that raises: the driver's warm flight before the workers fork
+    swallows it, and the campaign fails with a chunk's ChunkFailed, as it did before
+    the warm flight existed."""
+    from rhoguide.campaign.executors import ChunkFailed
+    from rhoguide.estimators import Estimator
+    from rhoguide.estimators.registry import register
+
+    class Broken(Estimator):
+        name = "broken-for-test"
+
+        def reset(self, n, context):
+            raise ValueError("broken on purpose")
+
+        def update(self, measurements, active):
+            return None
+
+        def density(self):
+            raise AssertionError("never reached")
+
+    register("broken-for-test", Broken)
+    cfg = CampaignConfig(estimator="broken-for-test", cases=4, seed=1, chunk_size=1)
+    with pytest.raises(ChunkFailed, match=r"chunk \d+ failed: ValueError: broken on purpose"):
+        run_campaign(cfg, tmp_path / "out", backend="local", workers=2, progress=False)
+
+
 def test_a_bad_start_method_is_named(tmp_path, monkeypatch):
     """$RHOGUIDE_START_METHOD outside fork / spawn / forkserver: a ConfigError that names the
     variable and the allowed methods, before any work."""

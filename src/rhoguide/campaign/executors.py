@@ -400,7 +400,10 @@ def _open_local(tasks: Sequence[Any], fn: Callable[[Any], xr.Dataset], workers: 
         if start_method() == "fork":  # once, here: every forked worker inherits them
             _import_warm(module)
             if warm is not None:
-                warm()
+                try:
+                    warm()
+                except Exception:  # noqa: BLE001 - the chunk that fails reports it, in order
+                    pass
         return _start_pool(n, module)
 
     forked = start_method() == "fork"
