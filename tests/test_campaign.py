@@ -402,6 +402,23 @@ def test_an_estimator_that_fails_is_reported_as_its_chunk(tmp_path):
         run_campaign(cfg, tmp_path / "out", backend="local", workers=2, progress=False)
 
 
+def test_ctrl_c_during_the_warm_flight_is_an_interruption(tmp_path, monkeypatch):
+    """A Ctrl-C while the driver flies its warm flight (before any worker or chunk; a cold
+    numba cache compiles there for a minute) ends as every interruption does: with
+    CampaignInterrupted and its resume hint, not a traceback."""
+    from rhoguide.campaign.executors import START_METHOD_ENV, CampaignInterrupted, execute
+
+    monkeypatch.setenv(START_METHOD_ENV, "fork")
+
+    def warm() -> None:
+        raise KeyboardInterrupt
+
+    tasks = chunk_tasks(_config(tmp_path, cases=6, chunk_size=1))
+    with pytest.raises(CampaignInterrupted, match="before any chunk .* --resume"):
+        execute(tasks, fake_chunk, lambda t, ds: None, backend="local", workers=2,
+                progress=False, resume_hint="rerun with --resume", warm=warm)
+
+
 def test_a_bad_start_method_is_named(tmp_path, monkeypatch):
     """$RHOGUIDE_START_METHOD outside fork / spawn / forkserver: a ConfigError that names the
     variable and the allowed methods, before any work."""

@@ -303,7 +303,12 @@ def execute(
 
     # the local processes start before the progress bar's thread (and the driver's own), so
     # that a fork copies a driver with one thread
-    plan = _open_local(tasks, fn, n_workers, warm) if backend == "local" and tasks else None
+    try:
+        plan = _open_local(tasks, fn, n_workers, warm) if backend == "local" and tasks else None
+    except KeyboardInterrupt:  # during the warm flight (a cold numba cache compiles there)
+        raise CampaignInterrupted(
+            f"interrupted before any chunk of this run finished; {resume_hint} to finish "
+            "the campaign") from None
     with _Progress(total, done_cases, progress) as bar, _Interrupt() as stop:
         try:
             if not tasks:
