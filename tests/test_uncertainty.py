@@ -80,6 +80,45 @@ def test_head_learns_heteroscedastic_spread_and_holds_out_of_sample() -> None:
     assert np.median(fitted[big]) > 2.0 * np.median(fitted[small])  # true ratio 4
 
 
+def _scaled_source(n: int, scale: float, seed: int) -> SpreadSamples:
+    """Gaussian errors of sd ``scale`` whose head inputs say nothing about the scale."""
+    rng = np.random.default_rng(seed)
+    h = rng.uniform(-1.0, 1.0, (n, 4 + len(SPREAD_EXTRA)))
+    e = rng.normal(0.0, scale, (n, M))
+    return SpreadSamples(e, h, np.full((n, M), np.nan), np.ones((n, M), bool),
+                         np.full(n, 1.0 / n), f"sd{scale:g}")
+
+
+def test_cross_source_multipliers_match_the_jackknife_over_sources() -> None:
+    """Three sources of error sd 0.05, 0.1 and 0.2 that the head cannot tell apart. Fitted on
+    two of them, the NLL-optimal constant head has sigma^2 = the mean of their variances, so
+    the held-out source's |e| / sigma is |N(0, 1)| times c = sd / sqrt(mean of the others'
+    variances), and the cross-source multiplier q_p solves mean_k (2 Phi(q_p / c_k) - 1) = p."""
+    from scipy.optimize import brentq
+    from scipy.stats import norm
+
+    sds = (0.05, 0.1, 0.2)
+    src = [_scaled_source(3000, sd, 10 + k) for k, sd in enumerate(sds)]
+    c = [sd / np.sqrt(np.mean([o**2 for o in sds if o != sd])) for sd in sds]
+    model = DensityLSTM(hidden=4, layers=1)
+    fit_spread(model, src)
+    head = model.spread_head.weight.detach().clone(), model.spread_head.bias.detach().clone()
+    inside = calibrate_bands(model, src)
+    cross = calibrate_bands(model, src, cross_source=True)
+    for level, key in ((0.68, "q68"), (0.95, "q95")):
+        exact = brentq(lambda q, p=level: np.mean([2 * norm.cdf(q / ck) - 1 for ck in c]) - p,
+                       1e-3, 100.0)
+        # ~40000 cells a band per source: the quantile's sampling error is ~1 %, and the
+        # L2-penalised head scatters ~1 % about the optimal constant; 4 % covers both
+        for q in cross[key]:
+            assert q == pytest.approx(exact, rel=0.04)
+        # the in-sample head knows every scale's mixture, so its multipliers are narrower
+        assert min(cross[key]) > max(inside[key])
+    # the model's own head (fitted on all three) is left as it was
+    assert torch.equal(model.spread_head.weight, head[0])
+    assert torch.equal(model.spread_head.bias, head[1])
+
+
 def test_no_head_is_refused_with_a_clear_message() -> None:
     model = DensityLSTM(hidden=4, layers=1)
     s, _ = _samples(10, 4, 3, hetero=False)
@@ -152,7 +191,7 @@ def test_calibrate_cli_end_to_end_writes_a_banded_checkpoint(tmp_path) -> None:
     model = DensityLSTM(hidden=6, layers=1)
     ckpt = save_checkpoint(tmp_path / "m.pt", model)
     args = ["calibrate", "--model", str(ckpt), "--loso", "--json", "--stride", "3",
-            "--out", str(tmp_path / "banded.pt")]
+            "--in-sample-bands", "--out", str(tmp_path / "banded.pt")]
     for k, name in enumerate(("builtin", "A", "B")):
         path = save_dataset(build_dataset(synthetic_cases(n_case=12, n_step=30, seed=k)),
                             tmp_path / f"{name}.nc")
@@ -162,8 +201,9 @@ def test_calibrate_cli_end_to_end_writes_a_banded_checkpoint(tmp_path) -> None:
     rep = json.loads(r.stdout)
     assert [row["held_out"] for row in rep["leave_one_source_out"]] == ["A", "B"]
     assert len(rep["in_sample"]) == 3 and len(rep["q68"]) == M
+    assert rep["bands"] == "in-sample"
     banded, meta = load_checkpoint(tmp_path / "banded.pt")
-    assert banded.spread_head is not None and "spread_calibration" in meta
+    assert banded.spread_head is not None and meta["spread_calibration"]["bands"] == "in-sample"
     # in sample, each source weighs 1/3 in the pooled quantile, so the mean over the sources
     # of their 68 % shares is 68 % per band, up to the quantile's discreteness (~1/500 cells)
     for b in range(len(BANDS_KM)):

@@ -43,10 +43,15 @@ def calibrate_cmd(
     ] = False,
     stride: Annotated[int, typer.Option("--stride", min=1, max=100, help=(
         "use every STRIDE-th step from guidance start"))] = 5,
+    in_sample_bands: Annotated[bool, typer.Option("--in-sample-bands", help=(
+        "take the band multipliers from each source's errors under the head fitted on all "
+        "of them, instead of under a head fitted on the other sources (the default, "
+        "cross-source: bands meant for atmospheres no source came from)"))] = False,
     json_out: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
     """Fit the LSTM's spread head and its 68 % / 95 % band multipliers on flights of several
-    sources (each weighted equally) and report the band coverage per altitude band."""
+    sources (each weighted equally; the multipliers cross-source, see --in-sample-bands) and
+    report the band coverage per altitude band."""
     from rhoguide.learning.dataset import open_dataset
     from rhoguide.learning.model import load_checkpoint
     from rhoguide.learning.uncertainty import (
@@ -64,16 +69,19 @@ def calibrate_cmd(
     net, meta = load_checkpoint(model)
     samples = {n: spread_samples(net, open_dataset(p), stride=stride, source=n)
                for n, p in sources.items()}
-    fitted = fit_and_calibrate(net, list(samples.values()))
+    cross = not in_sample_bands
+    fitted = fit_and_calibrate(net, list(samples.values()), cross_source=cross)
+    bands = "cross-source" if cross and len(samples) >= 2 else "in-sample"
     report: dict = {"model": str(model), "sources": {n: str(p) for n, p in sources.items()},
-                    "stride": stride,
+                    "stride": stride, "bands": bands,
                     "in_sample": [coverage(fitted, s) for s in samples.values()],
                     "q68": fitted.spread_q68.tolist(), "q95": fitted.spread_q95.tolist()}
     if loso:
         report["leave_one_source_out"] = leave_one_source_out(
-            net, samples, never_held=lambda n: n.startswith("builtin"))
+            net, samples, never_held=lambda n: n.startswith("builtin"), cross_source=cross)
     if out is not None:
-        save_banded(out, fitted, meta, {"sources": report["sources"], "stride": stride})
+        save_banded(out, fitted, meta, {"sources": report["sources"], "stride": stride,
+                                         "bands": bands})
         report["out"] = str(out)
     if json_out:
         emit_json(report)

@@ -14,6 +14,14 @@ heavy-tailed, so the nominal bands are not +-1 and +-1.96 sigma: per altitude ba
 quantiles of |e| / sigma on the calibration flights (split-conformal calibration;
 ``calibrate_bands``). The density band at level p is then rho_hat exp(+-q_p sigma).
 
+The bands are meant for atmospheres that no calibration flight came from, and a head fitted on
+a source knows that source's error scale better than it knows a new one's. So by default
+(``cross_source=True``) the quantiles are *cross-source*: each source's |e| / sigma is taken
+under a head fitted on the other sources only (a jackknife over sources, the conformal
+analogue of leave-one-source-out), and the pooled quantiles then cover the spread between
+sources as well as the scatter within one. ``docs/robustness.md`` ("Calibrated density
+bands") has the measured effect on held-out real sources.
+
 Sources are weighted equally in both fits (each source's samples carry weight 1 / its count),
 so a large set does not dominate. :func:`coverage` reports the share of truths inside each
 band, per altitude band, on any data set; :func:`leave_one_source_out` runs the
@@ -271,15 +279,43 @@ def _weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
     return float(x[order][min(int(np.searchsorted(cw, q)), x.size - 1)])
 
 
-def calibrate_bands(model: Any, samples: Sequence[SpreadSamples]) -> dict[str, list[float]]:
+#: LBFGS iterations of the heads that cross-source calibration fits on all sources but one
+#: (the mean NLL is within 1e-3 of the 200-iteration fit after 50; 60 keeps a margin).
+CROSS_SOURCE_ITERATIONS = 60
+
+
+def _cross_source_z(model: Any, samples: Sequence[SpreadSamples],
+                    iterations: int = CROSS_SOURCE_ITERATIONS) -> np.ndarray:
+    """|e| / sigma of every sample set under a copy of ``model`` whose spread head is fitted
+    on all the other sets (pooled in the order of ``samples``)."""
+    import copy
+
+    zs = []
+    for k, held in enumerate(samples):
+        m = copy.deepcopy(model)
+        others = [copy.copy(s) for j, s in enumerate(samples) if j != k]
+        fit_spread(m, others, iterations=iterations)
+        zs.append(np.abs(held.error) / np.exp(log_sigma(m, held.hidden)))
+    return np.concatenate(zs)
+
+
+def calibrate_bands(model: Any, samples: Sequence[SpreadSamples],
+                    cross_source: bool = False) -> dict[str, list[float]]:
     """Set ``spread_q68``/``spread_q95`` per altitude band: the weighted 68 % and 95 %
-    quantiles of |e| / sigma over the samples' target altitudes in the band."""
+    quantiles of |e| / sigma over the samples' target altitudes in the band.
+
+    sigma is the model's own (fitted) spread head, or with ``cross_source`` (two or more
+    sample sets) the head refitted on all sets but the one the sample comes from
+    (:data:`CROSS_SOURCE_ITERATIONS`; the model's head is left as it is)."""
     import torch
 
     pool = _pool(samples)
     if np.isnan(pool.log_sigma).any():
         raise ValueError("samples lack log_sigma: fit the spread head first (fit_spread)")
-    z = np.abs(pool.error) / np.exp(pool.log_sigma)
+    if cross_source and len(samples) >= 2:
+        z = _cross_source_z(model, samples)
+    else:
+        z = np.abs(pool.error) / np.exp(pool.log_sigma)
     bands = band_index()
     q68 = np.ones(TARGET_ALTITUDES_M.size)
     q95 = np.full(TARGET_ALTITUDES_M.size, 1.959964)
@@ -333,30 +369,35 @@ def band_log_density(log_density: np.ndarray, log_sigma: np.ndarray, q: np.ndarr
     return log_density - half, log_density + half
 
 
-def fit_and_calibrate(model: Any, samples: Sequence[SpreadSamples]) -> Any:
+def fit_and_calibrate(model: Any, samples: Sequence[SpreadSamples],
+                      cross_source: bool = True) -> Any:
     """A copy of ``model`` with its spread head fitted (:func:`fit_spread`) and its band
-    multipliers calibrated (:func:`calibrate_bands`) on ``samples``; ``model`` is unchanged
-    and each sample set keeps the log_sigma of the copy."""
+    multipliers calibrated (:func:`calibrate_bands`, cross-source by default) on ``samples``;
+    ``model`` is unchanged and each sample set keeps the log_sigma of the copy."""
     import copy
 
     m = copy.deepcopy(model)
     fit_spread(m, samples)
-    calibrate_bands(m, samples)
+    calibrate_bands(m, samples, cross_source=cross_source)
     return m
 
 
 def leave_one_source_out(model: Any, samples: Mapping[str, SpreadSamples],
                          never_held: Callable[[str], bool] = lambda name: False,
-                         ) -> list[dict[str, Any]]:
+                         cross_source: bool = True) -> list[dict[str, Any]]:
     """Coverage on each source held out from the fit: for every name (except those
-    ``never_held``) the head is fitted and calibrated on all the other sources and its coverage
-    measured on the one left out. One row per held-out source (``coverage``'s dict plus
-    ``held_out``)."""
+    ``never_held``) the head is fitted and calibrated (:func:`fit_and_calibrate`, with
+    ``cross_source``) on all the other sources and its coverage measured on the one left out.
+    One row per held-out source (``coverage``'s dict plus ``held_out``)."""
+    import copy
+
     rows = []
     for held in samples:
         if never_held(held):
             continue
-        fitted = fit_and_calibrate(model, [s for n, s in samples.items() if n != held])
+        # shallow copies: the fit refreshes the samples' log_sigma, the caller's are kept
+        fitted = fit_and_calibrate(model, [copy.copy(s) for n, s in samples.items()
+                                           if n != held], cross_source=cross_source)
         rows.append({"held_out": held, **coverage(fitted, samples[held])})
     return rows
 

@@ -327,7 +327,8 @@ def calibrate_bands_stage(model_path: Path, out: Path, preset: StudyPreset,
     if sum(not n.startswith("builtin") for n in samples) >= 2:
         report["leave_one_source_out"] = leave_one_source_out(
             net, samples, never_held=lambda n: n.startswith("builtin"))
-    path = save_banded(out / "model.pt", fitted, meta, {"sources": [p[0] for p in plan]})
+    path = save_banded(out / "model.pt", fitted, meta, {"sources": [p[0] for p in plan],
+                                                        "bands": "cross-source"})
     write_json_atomic(out / "bands.json", report)
     return path
 

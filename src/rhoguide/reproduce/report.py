@@ -155,7 +155,9 @@ def write_study_report(out: Path, preset: StudyPreset, state: dict[str, Any]
         b = json.loads(bands.read_text())
         text = ("Share of truths inside the final model's calibrated 68 % and 95 % density "
                 "bands, per target-altitude band, at every 5th step from guidance start; "
-                "fitted on all the sources below (in sample).")
+                "the spread head fitted on all the sources below (in sample), the band "
+                "multipliers from each source's errors under a head fitted on the others "
+                "(cross-source).")
         md = coverage_table(b["in_sample"])
         if "leave_one_source_out" in b:
             text += (" The second table holds each real source out of the fit in turn "
