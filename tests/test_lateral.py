@@ -69,7 +69,10 @@ def test_predicted_crossrange_matches_flown_without_reversals(truth) -> None:
     (d) the frame: the flight's crossrange is measured from the entry-to-target great
     circle, the prediction from the line through the target along the final heading (the
     two differ by the downrange miss times the angle between them: metres here)."""
-    cfg = replace(PREDICTIVE, max_reversals=0, lateral_iterations=1)
+    # no bank margin: with the limit at 0 reversals the crossrange grows to 4.35 km, and the
+    # corrector's end-of-flight swing to its bounds then moves it by 64 m more at a 15 deg
+    # margin (it has lateral force there, at 180 deg none), which this prediction cannot know
+    cfg = replace(PREDICTIVE, max_reversals=0, lateral_iterations=1, predictive_bank_margin=0.0)
     res, first = _fly(truth, cfg, log=True)
     assert res.status[0] == Status.LANDED and res.reversals[0] == 0
     predicted = float(first["hold"][0])
@@ -240,3 +243,64 @@ def test_cli_lateral_option_is_validated_and_recorded(tmp_path) -> None:
                                 "--chunk-size", "2", "--backend", "serial", "--resume",
                                 "--no-progress", "--json", "--out", str(out)])
     assert again.exit_code == 2 and "lateral" in again.output
+
+
+def test_bank_margin_bounds_the_flown_bank_and_keeps_lateral_authority() -> None:
+    """Paper-dispersion case 347 of seed 7 with the shipped LSTM: its density estimate
+    drives the corrector to 180 deg after the first reversal, where no reversal can act on
+    the crossrange. Measured: 1.01 km crossrange (one reversal) without the margin, 0.57 km
+    with the default 15 deg. The thresholds sit halfway between (flights are
+    deterministic; they guard the mechanism, not the digits), and with the margin the flown
+    bank stays inside [15, 165] deg from guidance start on."""
+    import rhoguide
+
+    free = rhoguide.fly(estimator="lstm", seed=7, case=347, lateral="predictive",
+                        guidance=GuidanceConfig(lateral="predictive",
+                                                predictive_bank_margin=0.0))
+    bounded = rhoguide.fly(estimator="lstm", seed=7, case=347, lateral="predictive")
+    assert abs(free.summary()["crossrange_km"]) > 0.8
+    assert abs(bounded.summary()["crossrange_km"]) < 0.8
+    m = GuidanceConfig().predictive_bank_margin
+    bank = np.abs(bounded.trajectory["bank_rad"].values)
+    guided = bank[np.flatnonzero(np.abs(bank - np.pi / 2) > 1e-9)[0]:]
+    assert guided.min() >= m - 1e-9 and guided.max() <= np.pi - m + 1e-9
+    assert np.abs(free.trajectory["bank_rad"].values).max() > np.pi - m  # it did saturate
+
+
+def test_bad_bank_margin_is_refused_with_the_field_and_range() -> None:
+    with pytest.raises(ConfigError, match=r"predictive_bank_margin.*\[0.0, 45.0\] deg"):
+        GuidanceConfig(lateral="predictive", predictive_bank_margin=np.radians(50.0))
+    with pytest.raises(ConfigError, match="predictive_sigma_final"):
+        GuidanceConfig(lateral="predictive", predictive_sigma_final=np.radians(175.0))
+    # the deadband mode does not use the margin, so its own sigma_f is not constrained by it
+    GuidanceConfig(lateral="deadband", predictive_sigma_final=np.radians(175.0))
+
+
+def test_campaign_stored_before_the_bank_margin_resumes_only_as_it_flew(tmp_path) -> None:
+    """A predictive campaign stored before ``predictive_bank_margin`` existed flew 0 deg:
+    resuming it reads the missing field as 0 (``ADDED_FIELDS_FLOWN``), so the new default
+    is refused with the field named and the old value resumes."""
+    import json
+    import shutil
+
+    import rhoguide
+
+    out = tmp_path / "c"
+    rhoguide.campaign(estimator="oracle", cases=2, out=out, lateral="predictive",
+                      guidance=GuidanceConfig(lateral="predictive",
+                                              predictive_bank_margin=0.0))
+    cfg = json.loads((out / "config.json").read_text())
+    del cfg["guidance"]["predictive_bank_margin"]
+    (out / "config.json").write_text(json.dumps(cfg))
+    # shards carry the hash of the config they were written under: drop them (and the
+    # merged result), so the stored config alone decides
+    shutil.rmtree(out / "shards")
+    (out / "cases.nc").unlink()
+    with pytest.raises(ConfigError, match="predictive_bank_margin"):
+        rhoguide.campaign(estimator="oracle", cases=2, out=out, lateral="predictive",
+                          resume=True)
+    again = rhoguide.campaign(estimator="oracle", cases=2, out=out, lateral="predictive",
+                              guidance=GuidanceConfig(lateral="predictive",
+                                                      predictive_bank_margin=0.0),
+                              resume=True)
+    assert again.summary()["cases"] == 2

@@ -156,13 +156,14 @@ def _with_attrs(ds: xr.Dataset, cfg: CampaignConfig) -> xr.Dataset:
 def _backfill(config: CampaignConfig) -> dict[str, dict[str, Any]]:
     """Guidance fields added after campaigns were first stored, at the defaults that those
     campaigns flew with: resuming such a campaign reads them as present (``check_resume``)."""
-    from rhoguide.guidance.fnpeg import ADDED_FIELDS, GuidanceConfig
+    from rhoguide.guidance.fnpeg import ADDED_FIELDS, ADDED_FIELDS_FLOWN, GuidanceConfig
     from rhoguide.vehicle import Vehicle
 
     out: dict[str, dict[str, Any]] = {}
     if isinstance(config.guidance, GuidanceConfig):
         default = GuidanceConfig()
-        out["guidance"] = {k: _to_plain(getattr(default, k)) for k in ADDED_FIELDS}
+        out["guidance"] = {k: _to_plain(ADDED_FIELDS_FLOWN.get(k, getattr(default, k)))
+                           for k in ADDED_FIELDS}
     if isinstance(config.vehicle, Vehicle):
         # nose_radius came with the heat rate; it does not enter the dynamics
         out["vehicle"] = {"nose_radius": Vehicle().nose_radius}

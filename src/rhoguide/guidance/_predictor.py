@@ -293,15 +293,17 @@ def solve_batch(idx, sig_guess, sgn, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, k
     solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, kd,
                         ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, model, stop_rule, tol,
                         max_iter, fd_step, out_sig, out_z, out_npred, out_flag, dz_mem, 0.0,
-                        0.0)
+                        0.0, 0.0, math.pi)
 
 
 @njit(cache=True, nogil=True)
 def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab, h0, dh, kl, kd,
                         ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, model, stop_rule, tol,
                         max_iter, fd_step, out_sig, out_z, out_npred, out_flag, dz_mem,
-                        de_coarse, drag_ref):
-    """Newton, then secant, on sigma0 in [0, pi] for each case listed in ``idx``.
+                        de_coarse, drag_ref, sig_lo, sig_hi):
+    """Newton, then secant, on sigma0 in [sig_lo, sig_hi] for each case listed in ``idx``
+    (the full range is [0, pi]; a narrower one keeps lateral authority, sin(sig_lo) of the
+    lift, at saturation).
 
     Warm start: ``sig_guess`` (the last call's sigma0) and ``dz_mem``, each case's last
     dz/dsigma0 (in and out; NaN: none). With a remembered slope the first Newton step costs
@@ -319,13 +321,12 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
     erev: per case, the energy of the planned bank reversal (>= ef: none); only the rotating
     model (model 1) sees it: in the planar model the bank sign does not enter.
     """
-    pi = math.pi
     for jj in range(idx.shape[0]):
         i = idx[jj]
         row = logtab[i]
         y = y0[i]
         npred = 0
-        sig = min(pi, max(0.0, sig_guess[i]))
+        sig = min(sig_hi, max(sig_lo, sig_guess[i]))
         z = _predict(model, sig, sgn[i], erev[i], y, s0[i], e0[i], ef, sigf, row, h0, dh, kl[i],
                      kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, de_coarse, drag_ref)
         npred += 1
@@ -350,7 +351,7 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
                 if fresh:
                     break
                 fresh = True
-                h = fd_step if sig + fd_step <= pi else -fd_step
+                h = fd_step if sig + fd_step <= sig_hi else -fd_step
                 z2 = _predict(model, sig + h, sgn[i], erev[i], y, s0[i], e0[i], ef, sigf, row,
                               h0, dh, kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max,
                               h_max, de_coarse, drag_ref)
@@ -359,13 +360,13 @@ def solve_batch_planned(idx, sig_guess, sgn, erev, y0, s0, e0, ef, sigf, logtab,
                 continue
             it += 1
             step = -z / dz
-            if (sig <= 0.0 and step < 0.0) or (sig >= pi and step > 0.0):
+            if (sig <= sig_lo and step < 0.0) or (sig >= sig_hi and step > 0.0):
                 flag = 2
                 break
             lam = 1.0
             improved = False
             for _h in range(10 if fresh else 1):
-                cand = min(pi, max(0.0, sig + lam * step))
+                cand = min(sig_hi, max(sig_lo, sig + lam * step))
                 zc = _predict(model, cand, sgn[i], erev[i], y, s0[i], e0[i], ef, sigf, row, h0,
                               dh, kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max,
                               de_coarse, drag_ref)

@@ -42,7 +42,10 @@ ADDED_FIELDS = ("lateral", "max_reversals", "lateral_margin", "lateral_bias",
                 "lateral_bias_last", "lateral_iterations", "lateral_skip",
                 "predictive_reversal_cutoff",
                 "predictive_freeze_fraction", "predictive_sigma_final",
-                "lateral_energy_step", "lateral_step_drag")
+                "lateral_energy_step", "lateral_step_drag", "predictive_bank_margin")
+#: Added fields whose default is not what campaigns stored before them flew: the value they
+#: flew, which resuming such a campaign reads (so it cannot resume under the new default).
+ADDED_FIELDS_FLOWN: dict[str, float] = {"predictive_bank_margin": 0.0}
 
 
 @dataclass(frozen=True)
@@ -105,6 +108,11 @@ class GuidanceConfig:
             ``reversal_cutoff``, ``freeze_fraction`` and ``sigma_final`` of the predictive
             mode (measured in docs/results.md: no cut-off, the same 2 % freeze, 90 deg final
             bank).
+        predictive_bank_margin: predictive mode: the corrector's sigma0 is kept within
+            [m, 180 deg - m] [rad], [0, 45] deg, so that a longitudinal solve that saturates
+            (full lift up or down, no lateral force) still leaves sin(m) of the lift for the
+            crossrange; the deadband mode keeps the paper's [0, 180] deg. Default 15 deg
+            (docs/guidance.md, "Bank margin").
         lateral_energy_step: predictive mode: largest RK4 step in FNPEG energy of the
             crossrange predictions (X_rev, X_hold), coarser than ``energy_step`` to keep the
             channel's cost down.
@@ -147,6 +155,7 @@ class GuidanceConfig:
     predictive_reversal_cutoff: float = 0.0
     predictive_freeze_fraction: float = 0.02
     predictive_sigma_final: float = 90.0 * DEG
+    predictive_bank_margin: float = 15.0 * DEG
     lateral_energy_step: float = 0.02
     lateral_step_drag: float = 4.0
     predictor_energy_step: float = 0.02
@@ -197,6 +206,15 @@ class GuidanceConfig:
                     0.0, 0.5)
         check_range("guidance.predictive_sigma_final", self.predictive_sigma_final / DEG,
                     0.0, 180.0, "deg")
+        check_range("guidance.predictive_bank_margin", self.predictive_bank_margin / DEG,
+                    0.0, 45.0, "deg")
+        if self.lateral == "predictive":
+            m = self.predictive_bank_margin
+            if not m <= self.predictive_sigma_final <= np.pi - m:
+                raise ConfigError(
+                    f"guidance.predictive_sigma_final = {self.predictive_sigma_final / DEG:g} "
+                    f"deg: must lie inside the bank range that predictive_bank_margin = "
+                    f"{m / DEG:g} deg leaves, [{m / DEG:g}, {180.0 - m / DEG:g}] deg")
 
     @property
     def active_max_reversals(self) -> int:
@@ -216,6 +234,16 @@ class GuidanceConfig:
         """The reversal cut-off [m] of the selected lateral mode."""
         return (self.predictive_reversal_cutoff if self.lateral == "predictive"
                 else self.reversal_cutoff)
+
+    @property
+    def active_bank_bounds(self) -> tuple[float, float]:
+        """The range [rad] of the corrector's sigma0 in the selected lateral mode: [0, pi]
+        for the deadband (the paper's), [m, pi - m] with ``predictive_bank_margin`` m for the
+        predictive channel, so that a saturated longitudinal solve leaves the lateral
+        channel sin(m) of the lift to null the crossrange with."""
+        if self.lateral == "predictive":
+            return self.predictive_bank_margin, float(np.pi) - self.predictive_bank_margin
+        return 0.0, float(np.pi)
 
     @property
     def active_freeze_fraction(self) -> float:
@@ -306,7 +334,7 @@ class FNPEG:
                 0 if c.stop_rule == "miss" else 1, c.kernel_tolerance, c.max_iterations,
                 c.fd_step,
                 out_sig, out_z, npred, flag, self.slope, c.predictor_energy_step,
-                c.predictor_step_drag / G0_MARS,
+                c.predictor_step_drag / G0_MARS, *c.active_bank_bounds,
             )
             bad = flag[sidx] == 3
             self.failed[sidx[bad]] = True
