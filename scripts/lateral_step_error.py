@@ -30,6 +30,7 @@ from rhoguide.vehicle import Vehicle
 #: (lateral_energy_step, lateral_step_drag [m/s^2]): the reference (uniform 0.005), uniform
 #: coarse steps, and coarse steps scaled by the drag (fine below the drag given).
 STEPS = ((0.005, 0.0), (0.01, 0.0), (0.02, 0.0), (0.02, 2.0), (0.02, 4.0), (0.02, 8.0),
+         (0.04, 2.0), (0.08, 1.0),
          (0.05, 4.0))
 
 
