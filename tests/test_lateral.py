@@ -194,6 +194,98 @@ def test_drag_scaled_lateral_step(truth) -> None:
     coarse = cross(propagate_rotating, 0.02)
     assert abs(scaled - fine) < 25.0, (scaled, fine)
     assert abs(coarse - fine) > abs(scaled - fine)
+    # the defaults (0.04 cap, 2 m/s^2; measured 7 m here, the uniform 0.04 609 m)
+    cfg = GuidanceConfig()
+    default = cross(propagate_lateral, cfg.energy_step, cfg.lateral_energy_step,
+                    cfg.lateral_step_drag / G0_MARS)
+    assert abs(default - fine) < 25.0, (default, fine)
+    assert abs(cross(propagate_rotating, cfg.lateral_energy_step) - fine) > 10 * abs(
+        default - fine)
+
+
+def test_linear_turn_matches_the_exact_hold_prediction_in_flight() -> None:
+    """``lateral_turn = "linear"``: X_hold from the turn states of the X_rev prediction
+    against X_hold predicted on its own, at every 10th guidance call before the second
+    reversal of 8 dispersed oracle flights (paper dispersions, seed 3): the turn to come,
+    |X_rev - X_hold| / 2, is 1.6-8 km there. Measured: 2.7 % median, 7.1 % largest
+    relative error (first order in the heading change, which reaches several degrees; the
+    Coriolis and geometry terms differ a little between the two flights). Tolerances 5 %
+    and 12 %: the turn enters the rule only through the bias margin (0.3 of it), so 12 %
+    moves the aimed overshoot by under 4 % of the turn."""
+    from rhoguide.campaign.dispersions import DispersionSpec, draw, truth_table
+    from rhoguide.campaign.truth import truth_site
+    from rhoguide.constants import G0_MARS, OMEGA_MARS, TIME_SCALE, VELOCITY_SCALE
+    from rhoguide.guidance._predictor import lateral_batch
+
+    spec = DispersionSpec.paper()
+    tabs = [truth_table(draw(spec, 3, i), spec, *truth_site(MISSION)) for i in range(8)]
+    cfg = PREDICTIVE
+    turns: list[np.ndarray] = []
+    orig = FNPEG.command
+
+    def command(self, nav, density, calls):
+        out = orig(self, nav, density, calls)
+        if not (calls.any() and self.calls.max() % 10 == 1):
+            return out
+        y0 = np.stack([nav[:, 0] / R_MARS, nav[:, 1], nav[:, 2], nav[:, 3] / VELOCITY_SCALE,
+                       nav[:, 4], nav[:, 5]], axis=1)
+        e = R_MARS / nav[:, 0] - 0.5 * (nav[:, 3] / VELOCITY_SCALE) ** 2
+        idx = np.flatnonzero(calls & (self.reversals < 2) & np.isfinite(self.e0))
+        pair = []
+        for hold in (1, 2):
+            rev, held = np.full(len(e), np.nan), np.full(len(e), np.nan)
+            lateral_batch(idx, self.sigma0, self.e0, self.sign, y0, e, self._ef,
+                          cfg.active_sigma_final, density.log_density, density.grid.start,
+                          density.grid.step, density.lift_scale, density.drag_scale,
+                          VEHICLE.lift_to_drag, R_MARS / (2 * VEHICLE.ballistic_coefficient),
+                          R_MARS, OMEGA_MARS * TIME_SCALE, MISSION.target_longitude,
+                          MISSION.target_latitude, cfg.lateral_energy_step, cfg.ceiling, hold,
+                          0, rev, held, np.full(len(e), np.inf), np.zeros(len(e), np.int64),
+                          cfg.energy_step, cfg.lateral_step_drag / G0_MARS)
+            pair.append(0.5 * np.abs(rev[idx] - held[idx]) * R_MARS)
+        turns.append(np.stack(pair, axis=1))
+        return out
+
+    fnpeg_module.FNPEG.command = command
+    try:
+        simulate(MISSION, VEHICLE, cfg, tabs, OracleEstimator())
+    finally:
+        fnpeg_module.FNPEG.command = orig
+    t = np.concatenate(turns)
+    assert len(t) >= 30 and t[:, 0].min() > 1e3  # real turns, at many calls
+    rel = np.abs(t[:, 1] - t[:, 0]) / t[:, 0]
+    assert np.median(rel) < 0.05 and rel.max() < 0.12, (np.median(rel), rel.max())
+
+
+def test_a_moved_sigma0_cancels_a_prediction_skip(truth) -> None:
+    """Prediction skipping (``lateral_skip``): far from its reversal point a case waits
+    some calls before its next crossrange prediction, unless the longitudinal solve has
+    moved sigma0 by more than ``lateral_skip_sigma`` since (a new density estimate: here
+    the onboard density scaled by 1.3 at the third call). With the trigger off the case
+    keeps waiting whatever the density does."""
+    from rhoguide.estimators.base import EstimatorContext
+
+    rec = simulate(MISSION, VEHICLE, GuidanceConfig(), [truth], OracleEstimator(),
+                   record=True)
+    k = int(rec.guidance_start[0]) + 20
+    nav = [rec.nav[:1, k + j].copy() for j in range(3)]
+    est = OracleEstimator()
+    est.reset(1, EstimatorContext(VEHICLE, [truth]))
+    density = est.density()
+    denser = replace(density, log_density=density.log_density + np.log(1.3))
+    calls = np.ones(1, dtype=bool)
+    outcome = {}
+    for trigger in (1.0 * DEG, 0.0):
+        g = FNPEG(MISSION, VEHICLE, replace(PREDICTIVE, lateral_skip_sigma=trigger))
+        g.reset(1)
+        g.command(nav[0], density, calls)
+        g.command(nav[1], density, calls)
+        assert g._skip[0] > 0  # far from the reversal: the next prediction may wait
+        before, sig = g.cross_reverse.copy(), g.sigma0.copy()
+        g.command(nav[2], denser, calls)
+        assert abs(g.sigma0[0] - sig[0]) > 1.0 * DEG  # the new density moved the solve
+        outcome[trigger] = g.cross_reverse[0] != before[0]
+    assert outcome == {1.0 * DEG: True, 0.0: False}
 
 
 @pytest.mark.parametrize(("field", "value", "words"), [
@@ -210,6 +302,8 @@ def test_drag_scaled_lateral_step(truth) -> None:
     ("predictive_freeze_fraction", 0.9, ["guidance.predictive_freeze_fraction"]),
     ("lateral_energy_step", 0.0, ["guidance.lateral_energy_step"]),
     ("lateral_step_drag", -1.0, ["guidance.lateral_step_drag", "m/s^2"]),
+    ("lateral_skip_sigma", -1.0 * DEG, ["guidance.lateral_skip_sigma", "deg"]),
+    ("lateral_turn", "both", ["guidance.lateral_turn", "'linear'", "'exact'"]),
 ])
 def test_bad_lateral_settings_raise_config_error(field: str, value, words) -> None:
     with pytest.raises(ConfigError) as info:
@@ -276,31 +370,35 @@ def test_bad_bank_margin_is_refused_with_the_field_and_range() -> None:
     GuidanceConfig(lateral="deadband", predictive_sigma_final=np.radians(175.0))
 
 
-def test_campaign_stored_before_the_bank_margin_resumes_only_as_it_flew(tmp_path) -> None:
-    """A predictive campaign stored before ``predictive_bank_margin`` existed flew 0 deg:
-    resuming it reads the missing field as 0 (``ADDED_FIELDS_FLOWN``), so the new default
-    is refused with the field named and the old value resumes."""
+@pytest.mark.parametrize(("field", "flown"), [("predictive_bank_margin", 0.0),
+                                             ("lateral_turn", "exact"),
+                                             ("lateral_skip_sigma", 0.0)])
+def test_campaign_stored_before_a_field_resumes_only_as_it_flew(tmp_path, field: str,
+                                                                flown) -> None:
+    """A predictive campaign stored before ``field`` existed flew ``flown`` (the bank
+    margin 0 deg, X_hold by its own prediction, no skip trigger): resuming it reads the
+    missing field as that (``ADDED_FIELDS_FLOWN``), so the new default is refused with the
+    field named and the old value resumes."""
     import json
     import shutil
 
     import rhoguide
 
+    assert fnpeg_module.ADDED_FIELDS_FLOWN[field] == flown
+    old = GuidanceConfig(lateral="predictive", **{field: flown})
     out = tmp_path / "c"
     rhoguide.campaign(estimator="oracle", cases=2, out=out, lateral="predictive",
-                      guidance=GuidanceConfig(lateral="predictive",
-                                              predictive_bank_margin=0.0))
+                      guidance=old)
     cfg = json.loads((out / "config.json").read_text())
-    del cfg["guidance"]["predictive_bank_margin"]
+    del cfg["guidance"][field]
     (out / "config.json").write_text(json.dumps(cfg))
     # shards carry the hash of the config they were written under: drop them (and the
     # merged result), so the stored config alone decides
     shutil.rmtree(out / "shards")
     (out / "cases.nc").unlink()
-    with pytest.raises(ConfigError, match="predictive_bank_margin"):
+    with pytest.raises(ConfigError, match=field):
         rhoguide.campaign(estimator="oracle", cases=2, out=out, lateral="predictive",
                           resume=True)
     again = rhoguide.campaign(estimator="oracle", cases=2, out=out, lateral="predictive",
-                              guidance=GuidanceConfig(lateral="predictive",
-                                                      predictive_bank_margin=0.0),
-                              resume=True)
+                              guidance=old, resume=True)
     assert again.summary()["cases"] == 2

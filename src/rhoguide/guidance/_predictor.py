@@ -166,6 +166,11 @@ def _rot_rates(e, y, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, r
     out[3] = vdot / edot
     out[4] = gdot / edot
     out[5] = pdot / edot
+    if len(out) > 6:
+        # turn states (``lateral_batch``, hold 2): the heading change that the lateral lift
+        # has made since the prediction's start, and the crossrange it has made of it
+        out[6] = -lift * math.sin(sig) / (cg * v) / edot
+        out[7] = v * cg / r * y[6] / edot
     return True
 
 
@@ -178,21 +183,21 @@ def _rot_segment(y, e, e_end, n, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, l
     de = (e_end - e) / n
     for _ in range(n):
         ok = _rot_rates(e, y, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp, w, k1)
-        for j in range(6):
+        for j in range(len(y)):
             t[j] = y[j] + 0.5 * de * k1[j]
         ok &= _rot_rates(e + 0.5 * de, t, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld,
                          k_drag, rp, w, k2)
-        for j in range(6):
+        for j in range(len(y)):
             t[j] = y[j] + 0.5 * de * k2[j]
         ok &= _rot_rates(e + 0.5 * de, t, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld,
                          k_drag, rp, w, k3)
-        for j in range(6):
+        for j in range(len(y)):
             t[j] = y[j] + de * k3[j]
         ok &= _rot_rates(e + de, t, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, ld,
                          k_drag, rp, w, k4)
         if not ok:
             return 1
-        for j in range(6):
+        for j in range(len(y)):
             y[j] += de / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
         e += de
         if y[0] > rmax and y[4] > 0.0:
@@ -211,13 +216,14 @@ def propagate_rotating(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh,
     (e0, sig0) and (ef, sigf), so a frozen profile (e0 < e_start) is predicted as flown.
     The reversal energy is a step boundary (the sign switch is exact). The final state is
     written to ``y`` (6,); returns 0 (reached ef), 1 (skip-out / no descent) or 2 (ground)."""
-    for j in range(6):
-        y[j] = y0[j]
-    t = [0.0] * 6
-    k1 = [0.0] * 6
-    k2 = [0.0] * 6
-    k3 = [0.0] * 6
-    k4 = [0.0] * 6
+    m = len(y)
+    for j in range(m):
+        y[j] = y0[j] if j < 6 else 0.0
+    t = [0.0] * m
+    k1 = [0.0] * m
+    k2 = [0.0] * m
+    k3 = [0.0] * m
+    k4 = [0.0] * m
     rmax = 1.0 + h_max / rp
     span = ef - e_start
     if e_rev <= e_start or e_rev >= ef:
@@ -426,13 +432,14 @@ def propagate_lateral(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, 
     if drag_ref <= 0.0:
         return propagate_rotating(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, kl,
                                   kd, ld, k_drag, rp, w, de_max, h_max, y)
-    for j in range(6):
-        y[j] = y0[j]
-    t = [0.0] * 6
-    k1 = [0.0] * 6
-    k2 = [0.0] * 6
-    k3 = [0.0] * 6
-    k4 = [0.0] * 6
+    m = len(y)
+    for j in range(m):
+        y[j] = y0[j] if j < 6 else 0.0
+    t = [0.0] * m
+    k1 = [0.0] * m
+    k2 = [0.0] * m
+    k3 = [0.0] * m
+    k4 = [0.0] * m
     rmax = 1.0 + h_max / rp
     if e_rev <= e_start or e_rev >= ef:
         s = sgn if e_rev >= ef else -sgn
@@ -460,6 +467,76 @@ def _cross_at(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld, k_
 
 
 @njit(cache=True, nogil=True)
+def _cross_turn_at(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
+                   w, lon_t, lat_t, de_fine, de_max, drag_ref, h_max, y8):
+    """``_cross_at`` and the crossrange [rad] that the lateral lift makes along the same
+    prediction (the turn states of ``_rot_rates``)."""
+    code = propagate_lateral(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld,
+                             k_drag, rp, w, de_fine, de_max, drag_ref, h_max, y8)
+    if code == 1:
+        return math.nan, math.nan
+    _, x = target_components(y8, lon_t, lat_t)
+    return x, y8[7]
+
+
+@njit(cache=True, nogil=True)
+def lateral_one(i, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, ld, k_drag, rp, w,
+                lon_t, lat_t, de_max, h_max, hold, iters, out_rev, out_hold, out_erev, de_fine,
+                drag_ref, y, y8):
+    """``lateral_batch`` for case i; returns the predictions made. ``y`` (6,) and ``y8``
+    (8,) are scratch states."""
+    row = logtab[i]
+    yi = y0[i]
+    if hold == 2 and iters == 0:
+        # X_hold from the turn states of the X_rev prediction: reversing flips the sign of
+        # the lateral lift from now on, so X_rev - X_hold is twice the crossrange that the
+        # lift makes along X_rev (to first order in the heading change; docs/guidance.md)
+        xr, turn = _cross_turn_at(sig0[i], e0[i], sgn[i], e[i], yi, e[i], ef, sigf, row, h0,
+                                  dh, kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine,
+                                  de_max, drag_ref, h_max, y8)
+        out_rev[i] = xr
+        out_hold[i] = xr - 2.0 * turn
+        return 1
+    xr = _cross_at(sig0[i], e0[i], sgn[i], e[i], yi, e[i], ef, sigf, row, h0, dh, kl[i], kd[i],
+                   ld, k_drag, rp, w, lon_t, lat_t, de_fine, de_max, drag_ref, h_max, y)
+    out_rev[i] = xr
+    npred = 1
+    xh = math.nan
+    if hold or iters > 0:
+        xh = _cross_at(sig0[i], e0[i], sgn[i], ef + 1.0, yi, e[i], ef, sigf, row, h0, dh, kl[i],
+                       kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine, de_max, drag_ref, h_max,
+                       y)
+        npred += 1
+        out_hold[i] = xh
+    if iters > 0:
+        er = math.inf
+        if xr * xh < 0.0:
+            a, fa, b, fb = e[i], xr, ef, xh
+            side = 0
+            for _ in range(iters):
+                c = (a * fb - b * fa) / (fb - fa)
+                fc = _cross_at(sig0[i], e0[i], sgn[i], c, yi, e[i], ef, sigf, row, h0, dh,
+                               kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine, de_max,
+                               drag_ref, h_max, y)
+                npred += 1
+                if not (fc == fc):
+                    break
+                if fc * fb > 0.0:
+                    b, fb = c, fc
+                    if side == -1:
+                        fa *= 0.5
+                    side = -1
+                else:
+                    a, fa = c, fc
+                    if side == 1:
+                        fb *= 0.5
+                    side = 1
+            er = (a * fb - b * fa) / (fb - fa)
+        out_erev[i] = er
+    return npred
+
+
+@njit(cache=True, nogil=True)
 def lateral_batch(idx, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, ld, k_drag, rp,
                   w, lon_t, lat_t, de_max, h_max, hold, iters, out_rev, out_hold, out_erev,
                   out_npred, de_fine=0.005, drag_ref=0.0):
@@ -467,55 +544,22 @@ def lateral_batch(idx, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, l
     magnitude profile through (e0, sig0) and (ef, sigf)), in rad of central angle, + right of
     the target's line at ef (``target_components``).
 
-    out_rev: the bank sign reversed now and held to ef. With ``hold`` or ``iters > 0`` also
-    out_hold (the current sign held to ef); with ``iters > 0`` also out_erev: the reversal
-    energy in (e, ef) that nulls the predicted crossrange, by ``iters`` Illinois (modified
-    regula falsi) steps on the bracket [e, ef]; +inf where reversing now and never reversing
-    do not bracket zero (no single reversal can null it). Outputs not asked for are left
-    untouched.
+    out_rev: the bank sign reversed now and held to ef. With ``hold`` (1) or ``iters > 0``
+    also out_hold (the current sign held to ef); with ``iters > 0`` also out_erev: the
+    reversal energy in (e, ef) that nulls the predicted crossrange, by ``iters`` Illinois
+    (modified regula falsi) steps on the bracket [e, ef]; +inf where reversing now and never
+    reversing do not bracket zero (no single reversal can null it). ``hold`` 2 (with
+    ``iters`` 0): out_hold from the X_rev prediction alone, X_rev minus twice the crossrange
+    that the lateral lift makes along it (one integration instead of two). Outputs not
+    asked for are left untouched.
     Every prediction integrates the same equations and density row as the longitudinal
     solve (``predict_rotating``); the step is ``de_max`` throughout (``drag_ref <= 0``) or
     the drag-scaled step between ``de_fine`` and ``de_max`` (``propagate_lateral``).
     """
     y = [0.0] * 6
+    y8 = [0.0] * 8
     for jj in range(idx.shape[0]):
         i = idx[jj]
-        row = logtab[i]
-        yi = y0[i]
-        xr = _cross_at(sig0[i], e0[i], sgn[i], e[i], yi, e[i], ef, sigf, row, h0, dh, kl[i],
-                       kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine, de_max, drag_ref, h_max,
-                       y)
-        out_rev[i] = xr
-        npred = 1
-        if hold or iters > 0:
-            xh = _cross_at(sig0[i], e0[i], sgn[i], ef + 1.0, yi, e[i], ef, sigf, row, h0, dh,
-                           kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine, de_max,
-                           drag_ref, h_max, y)
-            npred += 1
-            out_hold[i] = xh
-        if iters > 0:
-            er = math.inf
-            if xr * xh < 0.0:
-                a, fa, b, fb = e[i], xr, ef, xh
-                side = 0
-                for _ in range(iters):
-                    c = (a * fb - b * fa) / (fb - fa)
-                    fc = _cross_at(sig0[i], e0[i], sgn[i], c, yi, e[i], ef, sigf, row, h0, dh,
-                                   kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine,
-                                   de_max, drag_ref, h_max, y)
-                    npred += 1
-                    if not (fc == fc):
-                        break
-                    if fc * fb > 0.0:
-                        b, fb = c, fc
-                        if side == -1:
-                            fa *= 0.5
-                        side = -1
-                    else:
-                        a, fa = c, fc
-                        if side == 1:
-                            fb *= 0.5
-                        side = 1
-                er = (a * fb - b * fa) / (fb - fa)
-            out_erev[i] = er
-        out_npred[i] = npred
+        out_npred[i] = lateral_one(i, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd,
+                                   ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, hold, iters,
+                                   out_rev, out_hold, out_erev, de_fine, drag_ref, y, y8)

@@ -28,7 +28,8 @@ from rhoguide.constants import (
 from rhoguide.errors import ConfigError, check_range
 from rhoguide.estimators.base import OnboardDensity
 from rhoguide.frames import great_circle, wrap_angle
-from rhoguide.guidance._predictor import lateral_batch, solve_batch_planned
+from rhoguide.guidance._lateral import lateral_flips
+from rhoguide.guidance._predictor import solve_batch_planned
 from rhoguide.mission import Mission
 from rhoguide.vehicle import Vehicle
 
@@ -42,10 +43,18 @@ ADDED_FIELDS = ("lateral", "max_reversals", "lateral_margin", "lateral_bias",
                 "lateral_bias_last", "lateral_iterations", "lateral_skip",
                 "predictive_reversal_cutoff",
                 "predictive_freeze_fraction", "predictive_sigma_final",
-                "lateral_energy_step", "lateral_step_drag", "predictive_bank_margin")
+                "lateral_energy_step", "lateral_step_drag", "predictive_bank_margin",
+                "lateral_skip_sigma", "lateral_turn")
 #: Added fields whose default is not what campaigns stored before them flew: the value they
 #: flew, which resuming such a campaign reads (so it cannot resume under the new default).
-ADDED_FIELDS_FLOWN: dict[str, float] = {"predictive_bank_margin": 0.0}
+#: Before the drag-scaled crossrange step the predictions stepped a uniform 0.005; before
+#: the sigma0 trigger no prediction was skipped; before the turn states X_hold was its own
+#: prediction.
+ADDED_FIELDS_FLOWN: dict[str, float | int | str] = {
+    "predictive_bank_margin": 0.0, "lateral_energy_step": 0.005, "lateral_step_drag": 0.0,
+    "lateral_skip": 0, "lateral_skip_sigma": 0.0, "lateral_turn": "exact"}
+#: ``GuidanceConfig.lateral_turn`` values.
+LATERAL_TURNS = ("linear", "exact")
 
 
 @dataclass(frozen=True)
@@ -100,10 +109,21 @@ class GuidanceConfig:
         lateral_skip: predictive mode: at most this many guidance calls pass between
             crossrange predictions while the reversal point, extrapolated at the current
             rate, is more than twice as many calls away (never in the last 10 % of the
-            energy span). 0 (default): predict at every call. Measured (docs/results.md):
-            8 costs nothing with perfect density but with the LSTM's changing density
-            estimate the extrapolation misses reversal points (2000 cases: mean 0.254
-            against 0.214 km, max 3.5 km).
+            energy span), unless ``lateral_skip_sigma`` cancels the skip; 0: predict at
+            every call. Default 8 (docs/results.md, "Cost": with the trigger the misses of
+            2000 paper cases are those of predicting at every call to 0.1 m in mean).
+        lateral_skip_sigma: predictive mode: a skipped case predicts anyway once the
+            longitudinal solve has moved sigma0 by more than this [rad] since its last
+            crossrange prediction (a new density estimate moves the reversal point: without
+            the trigger, skipping cost the LSTM 0.214 -> 0.254 km mean on 2000 cases);
+            0: no trigger. Default 1 deg.
+        lateral_turn: predictive mode: how X_hold (the final crossrange of never reversing,
+            which enters only the bias margin) is had: "linear" (default) from turn states
+            carried by the X_rev prediction, X_rev minus twice the crossrange that the
+            lateral lift makes along it (first order in the heading change: 2.7 % mean,
+            7 % p99 error in the turn on dispersed oracle flights), so one integration per
+            prediction instead of two; "exact": its own prediction. The planned reversal
+            (``lateral_iterations`` > 0) always predicts X_hold.
         predictive_reversal_cutoff, predictive_freeze_fraction, predictive_sigma_final:
             ``reversal_cutoff``, ``freeze_fraction`` and ``sigma_final`` of the predictive
             mode (measured in docs/results.md: no cut-off, the same 2 % freeze, 90 deg final
@@ -119,9 +139,11 @@ class GuidanceConfig:
         lateral_step_drag: predictive mode: the crossrange predictions step
             ``energy_step * D / lateral_step_drag`` with D the predicted drag [m/s^2], within
             [``energy_step``, ``lateral_energy_step``] (in energy the rates scale as 1/D);
-            0: the uniform ``lateral_energy_step``. The defaults (0.02, 4 m/s^2) keep the
-            predicted crossrange within 25 m of the uniform 0.005 step at guidance start,
-            where the uniform 0.02 is off by up to 1.4 km (docs/results.md, "Cost").
+            0: the uniform ``lateral_energy_step``. The defaults (0.04, 2 m/s^2) keep the
+            predicted crossrange within 16 m mean, 66 m max of the uniform 0.005 step over
+            the guided flight (60 dispersed cases), where the uniform 0.02 is off by up to
+            1.4 km at guidance start; the crossrange moves some 350 m per second of turn,
+            so that shifts a reversal by under a fifth of a call (docs/results.md, "Cost").
         predictor_energy_step, predictor_step_drag: the longitudinal (planar) predictor's
             drag-scaled step: ``energy_step * D / predictor_step_drag`` within
             [``energy_step``, ``predictor_energy_step``], D the drag at the step's start
@@ -151,13 +173,15 @@ class GuidanceConfig:
     lateral_bias: float = 0.3
     lateral_bias_last: float = 0.0
     lateral_iterations: int = 0
-    lateral_skip: int = 0
+    lateral_skip: int = 8
+    lateral_skip_sigma: float = 1.0 * DEG
+    lateral_turn: str = "linear"
     predictive_reversal_cutoff: float = 0.0
     predictive_freeze_fraction: float = 0.02
     predictive_sigma_final: float = 90.0 * DEG
     predictive_bank_margin: float = 15.0 * DEG
-    lateral_energy_step: float = 0.02
-    lateral_step_drag: float = 4.0
+    lateral_energy_step: float = 0.04
+    lateral_step_drag: float = 2.0
     predictor_energy_step: float = 0.02
     predictor_step_drag: float = 4.0
 
@@ -196,6 +220,11 @@ class GuidanceConfig:
             check_range("guidance.max_reversals", self.max_reversals, 0, 1000)
         check_range("guidance.lateral_iterations", self.lateral_iterations, 0, 20)
         check_range("guidance.lateral_skip", self.lateral_skip, 0, 100)
+        check_range("guidance.lateral_skip_sigma", self.lateral_skip_sigma / DEG, 0.0, 180.0,
+                    "deg")
+        if self.lateral_turn not in LATERAL_TURNS:
+            raise ConfigError(f"guidance.lateral_turn = {self.lateral_turn!r}: allowed "
+                              + ", ".join(repr(m) for m in LATERAL_TURNS))
         check_range("guidance.lateral_margin", self.lateral_margin, 0.0, 100e3, "m")
         check_range("guidance.lateral_bias", self.lateral_bias, 0.0, 1.0)
         check_range("guidance.lateral_bias_last", self.lateral_bias_last, 0.0, 1.0)
@@ -288,6 +317,7 @@ class FNPEG:
         self._cross_prev = np.full(n, np.nan)  # cross_reverse at the last prediction, same sign
         self._prev_call = np.zeros(n, dtype=np.int64)  # guidance call of that prediction
         self._skip = np.zeros(n, dtype=np.int64)  # calls left before the next prediction
+        self._sig_pred = np.full(n, np.nan)  # sigma0 at the last crossrange prediction
 
     @property
     def activation_load(self) -> float:
@@ -367,77 +397,21 @@ class FNPEG:
 
     def _predictive_flips(self, cand: np.ndarray, allowed: np.ndarray, y0: np.ndarray,
                           e: np.ndarray, e0: np.ndarray, kd_args: tuple) -> np.ndarray:
-        """Predictive lateral channel: predictions for the ``cand`` cases; which of those
-        ``allowed`` a reversal (outside the cut-off, below the limit) reverse at this call.
-
-        Reversing later moves the final crossrange monotonically toward the current turn
-        direction, so the null of a single reversal is crossed once: a case reverses at the
-        last call before its null (the predicted crossrange of reversing at the next call,
-        extrapolated linearly from this call's and the previous call's, has passed the
-        margin), which leaves a small overshoot in the new turn direction that a later
-        reversal can take out; the last allowed reversal goes to the nearest call instead.
-        """
+        """Predictive lateral channel: which of the ``cand`` cases (those ``allowed`` a
+        reversal: outside the cut-off, below the limit) reverse at this call; the rule, the
+        prediction skipping and the X_hold choice are ``_lateral.lateral_flips``'s."""
         c = self.config
-        n = len(e)
-        flip = np.zeros(n, dtype=bool)
-        # far from a reversal the crossrange predictions may be skipped (``lateral_skip``)
-        waiting = cand & (self._skip > 0)
-        self._skip[waiting] -= 1
-        # no prediction where no reversal can follow (the limit reached, or inside the
-        # cut-off, which only comes closer), unless the planned reversal is asked for
-        lidx = np.flatnonzero(cand & ~waiting & (allowed | (c.lateral_iterations > 0)))
-        if lidx.size == 0:
-            return flip
-        last = self.reversals[lidx] >= c.active_max_reversals - 1
-        # the hold prediction feeds the bias margin only (and the planned reversal): the last
-        # allowed reversal does not need it when its margin is scaled to zero
-        need_hold = np.full(lidx.size, c.lateral_iterations > 0)
-        if c.lateral_bias > 0:
-            need_hold |= ~last | (c.lateral_bias_last > 0)
-        npred = np.zeros(n, dtype=np.int64)
+        flip = np.zeros(len(e), dtype=bool)
+        # X_hold: its own prediction ("exact", and always for the planned reversal), or from
+        # the turn states that the X_rev prediction carries ("linear", docs/guidance.md)
+        hold_mode = 1 if (c.lateral_turn == "exact" or c.lateral_iterations > 0) else 2
         lat_args = kd_args[:11] + (c.lateral_energy_step,) + kd_args[12:]
-        step_args = (c.energy_step, c.lateral_step_drag / G0_MARS)
-        for group, hold in ((lidx[need_hold], 1), (lidx[~need_hold], 0)):
-            if group.size:
-                lateral_batch(group.astype(np.int64), self.sigma0, e0, self.sign, y0, e,
-                              self._ef, c.active_sigma_final, *lat_args, hold,
-                              c.lateral_iterations, self.cross_reverse, self.cross_hold,
-                              self.reversal_energy, npred, *step_args)
-        self.predictions[lidx] += npred[lidx]
-        first = lidx[self.calls[lidx] == 0]
-        self.first_cross_hold[first] = self.cross_hold[first]
-        x = self.cross_reverse[lidx]
-        prev = self._cross_prev[lidx]
-        dk = np.maximum(self.calls[lidx] - self._prev_call[lidx], 1)
-        s = self.sign[lidx]
-        step = np.where(np.isfinite(prev), (x - prev) / dk, 0.0)  # change per guidance call
-        nxt = x + step
-        margin = np.full(lidx.size, c.lateral_margin / R_MARS)
-        if c.lateral_bias > 0:
-            turn = 0.5 * np.abs(x - self.cross_hold[lidx])
-            margin = margin + c.lateral_bias * np.where(np.isfinite(turn), turn, 0.0)
-        margin = np.where(last, c.lateral_bias_last * margin, margin)
-        # s * x: the predicted final crossrange of reversing now, positive when it lies beyond
-        # the target in the direction the new sign turns to (an overshoot, correctable)
-        early = s * nxt <= margin
-        nearest = (s * x <= margin) | (
-            (s * nxt <= margin) & (np.abs(s * x - margin) <= np.abs(s * nxt - margin)))
-        ok = np.isfinite(x)
-        f = ok & allowed[lidx] & np.where(last, nearest, early)
-        flip[lidx[f]] = True
-        self._cross_prev[lidx] = np.where(f, np.nan, x)
-        self._prev_call[lidx] = self.calls[lidx]
-        # calls until the reversal point at the current rate; predict again at half of it
-        rate = -s * step  # > 0: approaching the reversal point
-        with np.errstate(divide="ignore", invalid="ignore"):
-            togo = np.where(rate > 0, (s * x - margin) / rate, np.inf)
-        # ... but never in the last 10 % of the energy span, where predictions are cheap and
-        # the last reversals are timed
-        late = (self._ef - e[lidx]) < 0.1 * (self._ef - self._e_entry)
-        skip = np.where(np.isfinite(prev) & ok & ~f & ~late,
-                        np.clip(np.floor(0.5 * togo) - 1, 0, c.lateral_skip), 0)
-        self._skip[lidx] = skip.astype(np.int64)
-        # after the reversal the old reverse-now prediction is the new hold prediction
-        self.cross_hold[lidx[f]] = x[f]
-        self.reversal_energy[lidx[f]] = np.inf
+        lateral_flips(cand, allowed, self.calls, self.reversals, c.active_max_reversals,
+                      self.sigma0, e0, self.sign, y0, e, self._ef, c.active_sigma_final,
+                      *lat_args, hold_mode, c.lateral_iterations, c.lateral_margin / R_MARS,
+                      c.lateral_bias, c.lateral_bias_last, c.lateral_skip,
+                      c.lateral_skip_sigma, self._e_entry, c.energy_step,
+                      c.lateral_step_drag / G0_MARS, self._skip, self._sig_pred,
+                      self._cross_prev, self._prev_call, self.cross_reverse, self.cross_hold,
+                      self.reversal_energy, self.first_cross_hold, self.predictions, flip)
         return flip

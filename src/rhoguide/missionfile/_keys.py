@@ -43,7 +43,8 @@ _GUIDANCE_UNITS: dict[str, str] = {
     "sigma_final": "deg", "fd_step": "deg", "deadband_initial": "deg", "deadband_final": "deg",
     "reversal_cutoff": "km", "activation_load": "mps2", "initial_bank": "deg",
     "ceiling": "km", "lateral_margin": "km", "predictive_reversal_cutoff": "km",
-    "predictive_sigma_final": "deg", "predictive_bank_margin": "deg"}
+    "predictive_sigma_final": "deg", "predictive_bank_margin": "deg",
+    "lateral_skip_sigma": "deg"}
 _ATMOSPHERE = {"flight": "truth atmosphere of `fly`: exponential | mars | gram:PATH; mars is "
                          "the nominal\natmosphere of `dispersions` below, with --seed S --case "
                          "I campaign case I of seed S",
