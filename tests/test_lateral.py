@@ -402,3 +402,44 @@ def test_campaign_stored_before_a_field_resumes_only_as_it_flew(tmp_path, field:
     again = rhoguide.campaign(estimator="oracle", cases=2, out=out, lateral="predictive",
                               guidance=old, resume=True)
     assert again.summary()["cases"] == 2
+
+
+def test_deadband_campaign_resumes_across_a_predictive_default(tmp_path) -> None:
+    """The predictive channel's settings do not act on a deadband flight, so a deadband
+    campaign stored under other predictive values (or before such a field existed) resumes
+    under today's defaults, its stored config kept; a predictive campaign with another
+    value of the same field is still refused, and so is a change of ``lateral`` itself."""
+    import json
+
+    import rhoguide
+
+    assert "lateral" not in fnpeg_module.PREDICTIVE_ONLY_FIELDS
+    assert "max_reversals" not in fnpeg_module.PREDICTIVE_ONLY_FIELDS
+    out = tmp_path / "db"
+    old = GuidanceConfig(lateral_skip=0, lateral_turn="exact",
+                         lateral_energy_step=0.02, lateral_step_drag=4.0)
+    first = rhoguide.campaign(estimator="oracle", cases=4, chunk_size=2, out=out,
+                              guidance=old)
+    cfg = json.loads((out / "config.json").read_text())
+    del cfg["guidance"]["lateral_skip_sigma"]  # stored before the field existed
+    (out / "config.json").write_text(json.dumps(cfg))
+    (out / "shards" / "chunk-00001.npz").unlink()  # one chunk left to fly
+    (out / "cases.nc").unlink()
+    from rhoguide.campaign import storage
+
+    # the shards carry the hash of the stored config: re-sign the one kept under the edit
+    kept = storage.read_shard(out / "shards" / "chunk-00000.npz").load()
+    (out / "shards" / "chunk-00000.npz").unlink()
+    storage.write_shard(out, 0, kept, config_sha256=storage.config_hash(cfg))
+    again = rhoguide.campaign(estimator="oracle", cases=4, chunk_size=2, out=out, resume=True)
+    np.testing.assert_array_equal(again.cases["miss_m"].values, first.cases["miss_m"].values)
+    assert json.loads((out / "config.json").read_text()) == cfg
+
+    pout = tmp_path / "pred"
+    rhoguide.campaign(estimator="oracle", cases=2, out=pout, lateral="predictive",
+                      guidance=replace(PREDICTIVE, lateral_skip=0))
+    with pytest.raises(ConfigError, match="lateral_skip"):
+        rhoguide.campaign(estimator="oracle", cases=2, out=pout, lateral="predictive",
+                          resume=True)
+    with pytest.raises(ConfigError, match="lateral"):
+        rhoguide.campaign(estimator="oracle", cases=2, out=pout, resume=True)

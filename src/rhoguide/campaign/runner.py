@@ -170,6 +170,18 @@ def _backfill(config: CampaignConfig) -> dict[str, dict[str, Any]]:
     return out
 
 
+def _inactive(config: CampaignConfig) -> dict[str, tuple[str, ...]]:
+    """Guidance fields that do not act on this campaign's flights: the predictive channel's
+    settings under the deadband (``lateral`` itself is still compared, so a stored
+    predictive campaign is not resumed as a deadband one). Resuming a deadband campaign
+    thus survives a change of a predictive default."""
+    from rhoguide.guidance.fnpeg import PREDICTIVE_ONLY_FIELDS, GuidanceConfig
+
+    if isinstance(config.guidance, GuidanceConfig) and config.guidance.lateral == "deadband":
+        return {"guidance": PREDICTIVE_ONLY_FIELDS}
+    return {}
+
+
 @contextmanager
 def _workers_skip_main(chunk_fn: Callable[..., Any]):
     """Keep spawned workers from re-running the caller's ``__main__`` script.
@@ -279,7 +291,8 @@ def run_campaign(
         make_estimator(config.estimator, **dict(config.estimator_options))
     with storage.locked(out):  # one writer per directory; a second run is refused
         fresh = not (out / storage.CONFIG_FILE).exists()
-        done = storage.check_out_dir(out, resolved, resume, backfill=_backfill(config))
+        done = storage.check_out_dir(out, resolved, resume, backfill=_backfill(config),
+                                     inactive=_inactive(config))
         stored = storage.read_config(out) or resolved
         digest = storage.config_hash(stored)  # every shard of the campaign carries it
         if done:

@@ -183,17 +183,24 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
 
 def check_resume(stored: Mapping[str, Any], new: Mapping[str, Any],
                  ignore: tuple[str, ...] = ("rhoguide_version",),
-                 backfill: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+                 backfill: Mapping[str, Mapping[str, Any]] | None = None,
+                 inactive: Mapping[str, tuple[str, ...]] | None = None) -> None:
     """Raise ConfigError naming every differing field if ``new`` cannot resume ``stored``.
 
     ``backfill``: {section: {field: value}} for fields added to a config section after a
     campaign was stored: a stored section that lacks such a field is read as holding
-    ``value`` (the default that the older version flew with)."""
+    ``value`` (the default that the older version flew with). ``inactive``: {section:
+    fields} that do not act on the flights of ``new`` (the caller decides, from fields that
+    are still compared), left out of the comparison on both sides."""
     a = {k: v for k, v in stored.items() if k not in ignore}
     for section, fields in (backfill or {}).items():
         if isinstance(a.get(section), Mapping):
             a[section] = {**json.loads(json.dumps(dict(fields))), **a[section]}
     b = {k: v for k, v in json.loads(json.dumps(dict(new))).items() if k not in ignore}
+    for section, fields in (inactive or {}).items():
+        for d in (a, b):
+            if isinstance(d.get(section), Mapping):
+                d[section] = {k: v for k, v in d[section].items() if k not in fields}
     fields = _diff(a, b)
     if fields:
         details = "; ".join(
@@ -464,18 +471,19 @@ def _jsonable(obj: Any) -> Any:
 
 
 def check_out_dir(out_dir: Path, config: Mapping[str, Any], resume: bool,
-                  backfill: Mapping[str, Mapping[str, Any]] | None = None) -> set[int]:
+                  backfill: Mapping[str, Mapping[str, Any]] | None = None,
+                  inactive: Mapping[str, tuple[str, ...]] | None = None) -> set[int]:
     """Prepare ``out_dir`` for a run; return the chunks already finished.
 
     A fresh run needs an empty (or absent) directory; ``resume`` needs the same config
-    (``backfill``: see ``check_resume``).
+    (``backfill``, ``inactive``: see ``check_resume``).
     """
     out_dir = Path(out_dir)
     stored = read_config(out_dir)
     if resume:
         if stored is None:
             raise ConfigError(f"--resume: {out_dir} holds no {CONFIG_FILE} to resume")
-        check_resume(stored, config, backfill=backfill)
+        check_resume(stored, config, backfill=backfill, inactive=inactive)
         clean_temporary(out_dir)
         return finished_chunks(out_dir)
     if stored is not None or finished_chunks(out_dir):

@@ -53,6 +53,8 @@ ADDED_FIELDS = ("lateral", "max_reversals", "lateral_margin", "lateral_bias",
 ADDED_FIELDS_FLOWN: dict[str, float | int | str] = {
     "predictive_bank_margin": 0.0, "lateral_energy_step": 0.005, "lateral_step_drag": 0.0,
     "lateral_skip": 0, "lateral_skip_sigma": 0.0, "lateral_turn": "exact"}
+#: Fields that act only in the predictive mode (the deadband flies the same without them).
+PREDICTIVE_ONLY_FIELDS = tuple(f for f in ADDED_FIELDS if f not in ("lateral", "max_reversals"))
 #: ``GuidanceConfig.lateral_turn`` values.
 LATERAL_TURNS = ("linear", "exact")
 
