@@ -304,6 +304,7 @@ def test_a_moved_sigma0_cancels_a_prediction_skip(truth) -> None:
     ("lateral_step_drag", -1.0, ["guidance.lateral_step_drag", "m/s^2"]),
     ("lateral_skip_sigma", -1.0 * DEG, ["guidance.lateral_skip_sigma", "deg"]),
     ("lateral_turn", "both", ["guidance.lateral_turn", "'linear'", "'exact'"]),
+    ("lateral_last_min", -1.0, ["guidance.lateral_last_min", "m"]),
 ])
 def test_bad_lateral_settings_raise_config_error(field: str, value, words) -> None:
     with pytest.raises(ConfigError) as info:
@@ -443,3 +444,16 @@ def test_deadband_campaign_resumes_across_a_predictive_default(tmp_path) -> None
                           resume=True)
     with pytest.raises(ConfigError, match="lateral"):
         rhoguide.campaign(estimator="oracle", cases=2, out=pout, resume=True)
+
+
+def test_last_reversal_is_made_only_where_it_pays(truth) -> None:
+    """``lateral_last_min``: the last allowed reversal (here the third) is flown only where it
+    takes more than that much off the predicted final crossrange. On the nominal entry the
+    oracle's third reversal is worth far more than the default 25 m (it flies all three);
+    asking 50 km of it leaves the limit unreached and more crossrange."""
+    res, _ = _fly(truth, PREDICTIVE)
+    assert res.reversals[0] == PREDICTIVE.active_max_reversals
+    strict, _ = _fly(truth, replace(PREDICTIVE, lateral_last_min=50e3))
+    assert strict.status[0] == Status.LANDED
+    assert strict.reversals[0] == PREDICTIVE.active_max_reversals - 1
+    assert abs(strict.crossrange[0]) > abs(res.crossrange[0])

@@ -23,8 +23,8 @@ NO_SKIP_FRACTION = 0.1
 @njit(cache=True, nogil=True)
 def lateral_flips(cand, allowed, calls, reversals, max_rev, sig0, e0, sgn, y0, e, ef, sigf,
                   logtab, h0, dh, kl, kd, ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max,
-                  hold_mode, iters, margin0, bias, bias_last, skip_max, skip_sigma, e_entry,
-                  de_fine, drag_ref, skip, sig_pred, cross_prev, prev_call, cross_reverse,
+                  hold_mode, iters, margin0, bias, bias_last, last_min, skip_max, skip_sigma,
+                  e_entry, de_fine, drag_ref, skip, sig_pred, cross_prev, prev_call, cross_reverse,
                   cross_hold, reversal_energy, first_cross_hold, predictions, flip):
     """Reversal decisions of one guidance call; ``flip`` (N, bool) is set True where a case
     reverses now (and left untouched elsewhere).
@@ -43,9 +43,11 @@ def lateral_flips(cand, allowed, calls, reversals, max_rev, sig0, e0, sgn, y0, e
     to the nearest call instead. The margin is ``margin0`` [rad] plus ``bias`` times the turn
     still to come (half of |X_rev - X_hold|), scaled by ``bias_last`` for the last allowed
     reversal; X_hold is predicted (``hold_mode`` 1) or taken from X_rev's turn states (2)
-    only where the margin needs it. After a prediction the next one may be skipped for up to
-    ``skip_max`` calls while the reversal point, at the current rate, is more than twice as
-    far away, never in the last ``NO_SKIP_FRACTION`` of the energy span.
+    only where the margin needs it, or ``last_min`` [rad] > 0: then the last allowed
+    reversal is made only where |X_hold| - |X_rev| exceeds it. After a prediction the next
+    one may be skipped for up to ``skip_max`` calls while the reversal point, at the current
+    rate, is more than twice as far away, never in the last ``NO_SKIP_FRACTION`` of the
+    energy span.
     """
     y = [0.0] * 6
     y8 = [0.0] * 8
@@ -62,6 +64,7 @@ def lateral_flips(cand, allowed, calls, reversals, max_rev, sig0, e0, sgn, y0, e
         need_hold = iters > 0
         if bias > 0.0:
             need_hold = need_hold or (not last) or (bias_last > 0.0)
+        need_hold = need_hold or (last and last_min > 0.0)
         hold = hold_mode if need_hold else 0
         predictions[i] += lateral_one(i, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl,
                                       kd, ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, hold,
@@ -89,6 +92,9 @@ def lateral_flips(cand, allowed, calls, reversals, max_rev, sig0, e0, sgn, y0, e
             (s * nxt <= margin) and abs(s * x - margin) <= abs(s * nxt - margin))
         ok = math.isfinite(x)
         f = ok and allowed[i] and (nearest if last else early)
+        if f and last and last_min > 0.0:
+            # the last reversal only where it takes out more than ``last_min`` of crossrange
+            f = abs(cross_hold[i]) - abs(x) > last_min
         flip[i] = f
         cross_prev[i] = math.nan if f else x
         sig_pred[i] = sig0[i]

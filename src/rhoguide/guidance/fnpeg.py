@@ -44,7 +44,7 @@ ADDED_FIELDS = ("lateral", "max_reversals", "lateral_margin", "lateral_bias",
                 "predictive_reversal_cutoff",
                 "predictive_freeze_fraction", "predictive_sigma_final",
                 "lateral_energy_step", "lateral_step_drag", "predictive_bank_margin",
-                "lateral_skip_sigma", "lateral_turn")
+                "lateral_skip_sigma", "lateral_turn", "lateral_last_min")
 #: Added fields whose default is not what campaigns stored before them flew: the value they
 #: flew, which resuming such a campaign reads (so it cannot resume under the new default).
 #: Before the drag-scaled crossrange step the predictions stepped a uniform 0.005; before
@@ -52,7 +52,8 @@ ADDED_FIELDS = ("lateral", "max_reversals", "lateral_margin", "lateral_bias",
 #: prediction.
 ADDED_FIELDS_FLOWN: dict[str, float | int | str] = {
     "predictive_bank_margin": 0.0, "lateral_energy_step": 0.005, "lateral_step_drag": 0.0,
-    "lateral_skip": 0, "lateral_skip_sigma": 0.0, "lateral_turn": "exact"}
+    "lateral_skip": 0, "lateral_skip_sigma": 0.0, "lateral_turn": "exact",
+    "lateral_last_min": 0.0}
 #: Fields that act only in the predictive mode (the deadband flies the same without them).
 PREDICTIVE_ONLY_FIELDS = tuple(f for f in ADDED_FIELDS if f not in ("lateral", "max_reversals"))
 #: ``GuidanceConfig.lateral_turn`` values.
@@ -105,6 +106,13 @@ class GuidanceConfig:
             (docs/guidance.md).
         lateral_bias_last: the fraction of ``lateral_margin`` and ``lateral_bias`` kept for the
             last allowed reversal (0: it aims at the null; measured in docs/results.md).
+        lateral_last_min: predictive mode: the last allowed reversal is made only where it
+            takes more than this [m] off the predicted final crossrange (|X_hold| - |X_rev|;
+            X_hold from the turn states at no extra cost), since a reversal that gains a few
+            metres against a downrange error of some 200 m is not worth flying. Default
+            25 m: on 1000 paper cases of seed 11 the LSTM's reversals 2.68 -> 2.57 at +0.1 m
+            of mean miss (50 m: 2.50, +0.7 m; 100 m: 2.39, +3.1 m); the oracle's last
+            reversals all gain more (docs/results.md). 0: always.
         lateral_iterations: predictive mode: Illinois steps for the energy of the planned
             reversal (0: none); the rotating longitudinal predictor flies the planned
             reversal (``rotation=True``; the planar predictor does not see the bank sign).
@@ -178,6 +186,7 @@ class GuidanceConfig:
     lateral_skip: int = 8
     lateral_skip_sigma: float = 1.0 * DEG
     lateral_turn: str = "linear"
+    lateral_last_min: float = 25.0
     predictive_reversal_cutoff: float = 0.0
     predictive_freeze_fraction: float = 0.02
     predictive_sigma_final: float = 90.0 * DEG
@@ -228,6 +237,7 @@ class GuidanceConfig:
             raise ConfigError(f"guidance.lateral_turn = {self.lateral_turn!r}: allowed "
                               + ", ".join(repr(m) for m in LATERAL_TURNS))
         check_range("guidance.lateral_margin", self.lateral_margin, 0.0, 100e3, "m")
+        check_range("guidance.lateral_last_min", self.lateral_last_min, 0.0, 100e3, "m")
         check_range("guidance.lateral_bias", self.lateral_bias, 0.0, 1.0)
         check_range("guidance.lateral_bias_last", self.lateral_bias_last, 0.0, 1.0)
         check_range("guidance.reversal_cutoff", self.reversal_cutoff, 0.0, 1e6, "m")
@@ -411,7 +421,8 @@ class FNPEG:
         lateral_flips(cand, allowed, self.calls, self.reversals, c.active_max_reversals,
                       self.sigma0, e0, self.sign, y0, e, self._ef, c.active_sigma_final,
                       *lat_args, hold_mode, c.lateral_iterations, c.lateral_margin / R_MARS,
-                      c.lateral_bias, c.lateral_bias_last, c.lateral_skip,
+                      c.lateral_bias, c.lateral_bias_last, c.lateral_last_min / R_MARS,
+                      c.lateral_skip,
                       c.lateral_skip_sigma, self._e_entry, c.energy_step,
                       c.lateral_step_drag / G0_MARS, self._skip, self._sig_pred,
                       self._cross_prev, self._prev_call, self.cross_reverse, self.cross_hold,

@@ -44,7 +44,7 @@ _GUIDANCE_UNITS: dict[str, str] = {
     "reversal_cutoff": "km", "activation_load": "mps2", "initial_bank": "deg",
     "ceiling": "km", "lateral_margin": "km", "predictive_reversal_cutoff": "km",
     "predictive_sigma_final": "deg", "predictive_bank_margin": "deg",
-    "lateral_skip_sigma": "deg"}
+    "lateral_skip_sigma": "deg", "lateral_last_min": "km"}
 _ATMOSPHERE = {"flight": "truth atmosphere of `fly`: exponential | mars | gram:PATH; mars is "
                          "the nominal\natmosphere of `dispersions` below, with --seed S --case "
                          "I campaign case I of seed S",
