@@ -45,6 +45,7 @@ guarded by default.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +53,7 @@ import numpy as np
 from rhoguide.atmosphere.base import ONBOARD_GRID
 from rhoguide.constants import ACTIVATION_LOAD, R_MARS
 from rhoguide.errors import ConfigError, check_range
+from rhoguide.estimators._guard_kernel import guard_check
 from rhoguide.estimators.base import Estimator, EstimatorContext, OnboardDensity
 from rhoguide.frames import cartesian_velocity
 
@@ -212,9 +214,12 @@ class DensityGuard:
         self._age = np.zeros(n, dtype=np.int64)  # steps recorded per case
 
     def update(self, measurements: np.ndarray, active: np.ndarray,
-               primary: OnboardDensity, fallback: OnboardDensity) -> None:
+               primary: OnboardDensity | Callable[[], OnboardDensity],
+               fallback: OnboardDensity | Callable[[], OnboardDensity]) -> None:
         """Check ``primary`` and ``fallback`` (already updated with ``measurements``) against
-        the density sensed through drag, and decide which one each case flies."""
+        the density sensed through drag, and decide which one each case flies. Either may be
+        given as a function returning it, called only when some case is checked (guidance
+        has started), so that a step before guidance builds neither profile."""
         if self.k_drag is None:
             return  # no vehicle model (unit tests of the bare network): nothing to check
         c = self.config
@@ -231,58 +236,23 @@ class DensityGuard:
             ln_meas = np.log(self.k_drag * drag / mo[:, 3] ** 2)
         # ln of the density each estimator's drag sees, ln rho + ln(drag_scale): the primary at
         # the current altitude, both on the snapshot grid (only what the checks read)
+        if callable(primary):
+            primary = primary()
+        if callable(fallback):
+            fallback = fallback()
         scale_p = np.log(primary.drag_scale[on])
-        r_c = np.abs(_at_altitude(primary.log_density, on, h, scale_p) - ln_meas)
-        snap = np.empty((on.size, 2, _SNAP_ALT.size), dtype=np.float32)
-        snap[:, 0] = primary.log_density[on, ::_SNAP_EVERY] + scale_p[:, None]
-        snap[:, 1] = (fallback.log_density[on, ::_SNAP_EVERY]
-                      + np.log(fallback.drag_scale[on])[:, None])
-        size = 2 * c.lag
-        age = self._age[on]
-        # r_f[k, j]: forecast residual of estimator j (primary, fallback) at lead (k + 1) lag
-        r_f = np.zeros((2, 2, on.size))
-        due = np.stack([age >= c.lag, age >= size])
-        signed = np.zeros(on.size)
-        for k in range(2):
-            if due[k].any():
-                slot = (age[due[k]] - (k + 1) * c.lag) % size
-                old = self._ring[slot, :, on[due[k]]]  # (k_due, 2, alt)
-                for j in range(2):
-                    res = _interp_rows(_SNAP_ALT, old[:, j], h[due[k]]) - ln_meas[due[k]]
-                    if k == 0 and j == 0:
-                        signed[due[k]] = res
-                    r_f[k, j, due[k]] = np.abs(res)
-        self._ring[age % size, :, on] = snap
-        self._age[on] += 1
-        finite = np.isfinite(r_c) & np.isfinite(r_f).all(axis=(0, 1))
-        r_c = np.where(finite, r_c, 0.0)
-        r_f = np.where(finite, r_f, 0.0)
-        scored = finite & due[1]
-        a = c.skill_weight
-        b_on = finite & due[0]  # finite: every residual, so the signed one too
-        self.bias[on[b_on]] += c.bias_weight * (signed[b_on] - self.bias[on[b_on]])
-        self.max_bias[on] = np.maximum(self.max_bias[on], np.abs(self.bias[on]))
-        sel = on[scored]
-        self.skill[:, :, sel] += a * (r_f[:, :, scored] - self.skill[:, :, sel])
-        self.scored[sel] += 1
-        sk = self.skill[:, :, on]
-        ready = self.scored[on] >= _MIN_SCORED
-        # the primary yields only where the fallback forecasts better at both leads: a
-        # fallback whose profile is well scaled but badly shaped wins at the short lead only
-        worse = ready & (sk[:, 0] > sk[:, 1] + c.skill_margin).all(axis=0)
-        bad = finite & ((r_c > c.consistency) | (r_f[0, 0] > c.forecast) | worse)
-        good = (finite & (r_c <= 0.5 * c.consistency) & (r_f[0, 0] <= 0.5 * c.forecast)
-                & ~(ready & (sk[:, 0] > sk[:, 1]).all(axis=0)))
-        trip = bad & ~self.fallback[on]
-        self.trips[on[trip]] += 1
-        self.agree[on] = np.where(good, self.agree[on] + 1, 0)
-        self.fallback[on[bad]] = True
-        back = self.fallback[on] & (self.agree[on] >= c.recover)
-        self.fallback[on[back]] = False
-        self.fallback_steps[on] += self.fallback[on]
-        self.checked_steps[on] += 1
-        self.max_consistency[on] = np.maximum(self.max_consistency[on], r_c)
-        self.max_forecast[on] = np.maximum(self.max_forecast[on], r_f[0, 0])
+        scale_f = np.log(fallback.drag_scale[on])
+        g = ONBOARD_GRID
+        guard_check(on.astype(np.int64), h, ln_meas, scale_p, scale_f,
+                    np.asarray(primary.log_density, dtype=np.float64),
+                    np.asarray(fallback.log_density, dtype=np.float64), float(g.start),
+                    float(g.step), int(g.count), _SNAP_EVERY, float(_SNAP_ALT[0]),
+                    float(_SNAP_ALT[1] - _SNAP_ALT[0]), int(c.lag), float(c.bias_weight),
+                    float(c.skill_weight), float(c.skill_margin), float(c.consistency),
+                    float(c.forecast), int(c.recover), _MIN_SCORED, self._ring, self._age,
+                    self.bias, self.max_bias, self.skill, self.scored, self.fallback,
+                    self.agree, self.trips, self.fallback_steps, self.checked_steps,
+                    self.max_consistency, self.max_forecast)
 
     def select(self, primary: OnboardDensity, fallback: OnboardDensity) -> OnboardDensity:
         """The primary's density for the cases that pass, the fallback's for the others."""

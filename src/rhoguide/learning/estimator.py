@@ -199,8 +199,7 @@ class LSTMEstimator(Estimator):
         self._od = None
         if self.guard is not None and self.fallback is not None:
             self.fallback.update(x, act)
-            self._od = self._network_density()
-            self.guard.update(x, act, self._od, self.fallback.density())
+            self.guard.update(x, act, self._primary_density, self.fallback.density)
 
     @property
     def eta(self) -> np.ndarray:
@@ -226,8 +225,14 @@ class LSTMEstimator(Estimator):
         return OnboardDensity(log_density=log_rho, lift_scale=ones, drag_scale=ones.copy(),
                               grid=ONBOARD_GRID)
 
+    def _primary_density(self) -> OnboardDensity:
+        """The network's density after the last update, built once per update."""
+        if self._od is None:
+            self._od = self._network_density()
+        return self._od
+
     def density(self) -> OnboardDensity:
-        od = self._od if self._od is not None else self._network_density()
+        od = self._primary_density()
         if self.guard is None or self.fallback is None:
             return od
         return self.guard.select(od, self.fallback.density())
