@@ -172,18 +172,6 @@ def sensed_drag_lift(measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return drag, lift
 
 
-def _at_altitude(log_density: np.ndarray, rows: np.ndarray, h: np.ndarray,
-                 offset: np.ndarray) -> np.ndarray:
-    """Linear interpolation of the ln rho rows ``rows`` of ``log_density`` (on
-    ``ONBOARD_GRID``), each shifted by ``offset`` (one per row), at altitudes h (one per row)."""
-    g = ONBOARD_GRID
-    u = np.clip((h - g.start) / g.step, 0.0, g.count - 1.0)
-    i = np.minimum(u.astype(np.intp), g.count - 2)
-    w = u - i
-    return ((1.0 - w) * (log_density[rows, i] + offset)
-            + w * (log_density[rows, i + 1] + offset))
-
-
 class DensityGuard:
     """Per-case switch between a primary and a fallback ``OnboardDensity`` (module doc)."""
 
@@ -322,15 +310,6 @@ _MIN_SCORED = 3
 #: Forecast snapshots keep every 4th node of ``ONBOARD_GRID`` (2 km): 0..160 km.
 _SNAP_EVERY = 4
 _SNAP_ALT = ONBOARD_GRID.values[::_SNAP_EVERY]
-
-
-def _interp_rows(x: np.ndarray, y: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Row-wise linear interpolation of y (k, len(x)) on the uniform grid x at h (k,)."""
-    u = np.clip((h - x[0]) / (x[1] - x[0]), 0.0, x.size - 1.0)
-    i = np.minimum(u.astype(np.intp), x.size - 2)
-    w = u - i
-    r = np.arange(h.size)
-    return (1.0 - w) * y[r, i] + w * y[r, i + 1]
 
 
 class GuardedEstimator(Estimator):

@@ -61,10 +61,9 @@ def lateral_flips(cand, allowed, calls, reversals, max_rev, sig0, e0, sgn, y0, e
         if not (allowed[i] or iters > 0):
             continue
         last = reversals[i] >= max_rev - 1
-        need_hold = iters > 0
-        if bias > 0.0:
-            need_hold = need_hold or (not last) or (bias_last > 0.0)
-        need_hold = need_hold or (last and last_min > 0.0)
+        # X_hold feeds the planned reversal, the bias margin and the last-reversal test
+        need_hold = (iters > 0 or (bias > 0.0 and (not last or bias_last > 0.0))
+                     or (last and last_min > 0.0))
         hold = hold_mode if need_hold else 0
         predictions[i] += lateral_one(i, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl,
                                       kd, ld, k_drag, rp, w, lon_t, lat_t, de_max, h_max, hold,

@@ -208,6 +208,16 @@ def _rot_segment(y, e, e_end, n, sig0, sgn, e0, ef, sigf, row, h0, dh, kl, kd, l
 
 
 @njit(cache=True, nogil=True)
+def _start(y, y0):
+    """Copy the state y0 (6,) into y, whose turn states (``_rot_rates``), if it has them,
+    start at 0; returns the RK4 scratch lists (t, k1..k4) of y's length."""
+    m = len(y)
+    for j in range(m):
+        y[j] = y0[j] if j < 6 else 0.0
+    return [0.0] * m, [0.0] * m, [0.0] * m, [0.0] * m, [0.0] * m
+
+
+@njit(cache=True, nogil=True)
 def propagate_rotating(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, kl, kd, ld,
                        k_drag, rp, w, de_max, h_max, y):
     """Rotation-aware prediction with a bank-sign schedule: sign ``sgn`` from ``e_start`` to
@@ -215,15 +225,9 @@ def propagate_rotating(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh,
     the opposite sign throughout). The magnitude profile is the FNPEG line through
     (e0, sig0) and (ef, sigf), so a frozen profile (e0 < e_start) is predicted as flown.
     The reversal energy is a step boundary (the sign switch is exact). The final state is
-    written to ``y`` (6,); returns 0 (reached ef), 1 (skip-out / no descent) or 2 (ground)."""
-    m = len(y)
-    for j in range(m):
-        y[j] = y0[j] if j < 6 else 0.0
-    t = [0.0] * m
-    k1 = [0.0] * m
-    k2 = [0.0] * m
-    k3 = [0.0] * m
-    k4 = [0.0] * m
+    written to ``y`` (6,), or (8,) with the turn states of ``_rot_rates``; returns 0 (reached
+    ef), 1 (skip-out / no descent) or 2 (ground)."""
+    t, k1, k2, k3, k4 = _start(y, y0)
     rmax = 1.0 + h_max / rp
     span = ef - e_start
     if e_rev <= e_start or e_rev >= ef:
@@ -432,14 +436,7 @@ def propagate_lateral(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, 
     if drag_ref <= 0.0:
         return propagate_rotating(sig0, e0, sgn, e_rev, y0, e_start, ef, sigf, row, h0, dh, kl,
                                   kd, ld, k_drag, rp, w, de_max, h_max, y)
-    m = len(y)
-    for j in range(m):
-        y[j] = y0[j] if j < 6 else 0.0
-    t = [0.0] * m
-    k1 = [0.0] * m
-    k2 = [0.0] * m
-    k3 = [0.0] * m
-    k4 = [0.0] * m
+    t, k1, k2, k3, k4 = _start(y, y0)
     rmax = 1.0 + h_max / rp
     if e_rev <= e_start or e_rev >= ef:
         s = sgn if e_rev >= ef else -sgn
@@ -467,19 +464,6 @@ def _cross_at(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld, k_
 
 
 @njit(cache=True, nogil=True)
-def _cross_turn_at(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld, k_drag, rp,
-                   w, lon_t, lat_t, de_fine, de_max, drag_ref, h_max, y8):
-    """``_cross_at`` and the crossrange [rad] that the lateral lift makes along the same
-    prediction (the turn states of ``_rot_rates``)."""
-    code = propagate_lateral(sig0, e0, sgn, e_rev, y0, e, ef, sigf, row, h0, dh, kl, kd, ld,
-                             k_drag, rp, w, de_fine, de_max, drag_ref, h_max, y8)
-    if code == 1:
-        return math.nan, math.nan
-    _, x = target_components(y8, lon_t, lat_t)
-    return x, y8[7]
-
-
-@njit(cache=True, nogil=True)
 def lateral_one(i, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, ld, k_drag, rp, w,
                 lon_t, lat_t, de_max, h_max, hold, iters, out_rev, out_hold, out_erev, de_fine,
                 drag_ref, y, y8):
@@ -491,11 +475,11 @@ def lateral_one(i, sig0, e0, sgn, y0, e, ef, sigf, logtab, h0, dh, kl, kd, ld, k
         # X_hold from the turn states of the X_rev prediction: reversing flips the sign of
         # the lateral lift from now on, so X_rev - X_hold is twice the crossrange that the
         # lift makes along X_rev (to first order in the heading change; docs/guidance.md)
-        xr, turn = _cross_turn_at(sig0[i], e0[i], sgn[i], e[i], yi, e[i], ef, sigf, row, h0,
-                                  dh, kl[i], kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine,
-                                  de_max, drag_ref, h_max, y8)
+        xr = _cross_at(sig0[i], e0[i], sgn[i], e[i], yi, e[i], ef, sigf, row, h0, dh, kl[i],
+                       kd[i], ld, k_drag, rp, w, lon_t, lat_t, de_fine, de_max, drag_ref, h_max,
+                       y8)
         out_rev[i] = xr
-        out_hold[i] = xr - 2.0 * turn
+        out_hold[i] = xr - 2.0 * y8[7]  # NaN with xr where the prediction skipped out
         return 1
     xr = _cross_at(sig0[i], e0[i], sgn[i], e[i], yi, e[i], ef, sigf, row, h0, dh, kl[i], kd[i],
                    ld, k_drag, rp, w, lon_t, lat_t, de_fine, de_max, drag_ref, h_max, y)
